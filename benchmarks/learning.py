@@ -1,0 +1,80 @@
+"""It learns: the state configuration reaching >= 90% eval success within 100k frames.
+
+    python benchmarks/learning.py [--workers 2] [--out reports/learning]
+
+Runs (2 seeds each): DrQ-v2 with Meta-World's dense reward on drawer-close and
+button-press-topdown; FAC on drawer-open with the discretized scripted expert as policy prior,
+no value prior and the ground-truth 0/1 success prior, at the paper's alpha = 100 and at the
+stabilising alpha = 1. Re-running resumes unfinished runs and skips finished ones. Prints a
+table and writes `summary.md`; commit `*/config.json` and `*/eval.csv` (not replay/ or checkpoints).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pandas as pd
+
+FRAMES = 100_000
+RUNS = [
+    *(dict(task=t, method="drqv2", seed=s) for t in ("drawer-close", "button-press-topdown") for s in (1, 2)),
+    *(dict(task="drawer-open", method="fac", seed=s, alpha=a, prior=["policy=discretized", "value=none", "success=env"])
+      for a in (100, 1) for s in (1, 2)),
+]
+
+
+def name(run: dict) -> str:
+    alpha = f"-alpha{run['alpha']:g}" if "alpha" in run else ""
+    return f"{run['task']}-{run['method']}{alpha}-s{run['seed']}"
+
+
+def command(run: dict, out: Path) -> list[str]:
+    cmd = [sys.executable, "-m", "priorzoo.cli", "train", "--task", run["task"], "--obs", "state",
+           "--method", run["method"], "--frames", str(FRAMES), "--seed", str(run["seed"]),
+           "--threads", "1", "--out", str(out / name(run))]  # fmt: skip
+    if "alpha" in run:
+        cmd += ["--alpha", str(run["alpha"])]
+    for p in run.get("prior", []):
+        cmd += ["--prior", p]
+    return cmd
+
+
+def summarize(out: Path) -> pd.DataFrame:
+    rows = []
+    for run in RUNS:
+        path = out / name(run) / "eval.csv"
+        if not path.exists():
+            continue
+        ev = pd.read_csv(path)
+        hit = ev[ev.success_rate >= 0.9]
+        rows.append({"run": name(run), "frames": int(ev.frame.max()), "final": ev.success_rate.iloc[-1],
+                     "best": ev.success_rate.max(),
+                     "first >= 90%": int(hit.frame.iloc[0]) if len(hit) else "not reached",
+                     "wall s": round(float(ev.wall_time.iloc[-1]))})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=Path("reports/learning"))
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    cmds = [command(r, args.out) for r in RUNS]
+    with ThreadPoolExecutor(args.workers) as pool:
+        codes = list(pool.map(lambda c: subprocess.run(c).returncode, cmds))
+    table = summarize(args.out)
+    print(table.to_string(index=False))
+    (args.out / "summary.md").write_text(
+        "# State configuration learns (eval success, 20 episodes per point)\n\n"
+        f"Command: `python benchmarks/learning.py --workers {args.workers}`\n\n" + table.to_markdown(index=False) + "\n"
+    )
+    sys.exit(max(codes))
+
+
+if __name__ == "__main__":
+    main()

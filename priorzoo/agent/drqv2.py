@@ -1,0 +1,249 @@
+"""DrQ-v2 (Yarats et al., 2021) with Foundation Actor-Critic's policy term, in one file.
+
+Read top to bottom: the pixel encoder and random-shift augmentation, actor and twin critic,
+then `DrQV2Agent.update`. FAC changes DrQ-v2 in two places only:
+  - the actor loss adds `beta * ||a - M_pi(s)||^2` (marked "FAC" below);
+  - the reward is computed from the priors in the replay buffer (priorzoo.agent.replay).
+With beta = 0 and an environment reward this is plain DrQ-v2.
+
+`obs="pixels"` is DrQ-v2 exactly (FACTS.md); `obs="state"` swaps the conv encoder for the
+identity on Meta-World's 39-dim state and uses smaller MLPs sized for a CPU.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+@dataclass
+class AgentConfig:
+    obs: str = "pixels"
+    lr: float = 1e-4
+    feature_dim: int = 50
+    hidden_dim: int = 1024
+    critic_target_tau: float = 0.01
+    std_init: float = 1.0  # exploration std: linear(std_init, std_final, std_steps) in agent steps
+    std_final: float = 0.1
+    std_steps: int = 100_000
+    stddev_clip: float = 0.3
+    num_expl_steps: int = 2000  # uniform random actions before this agent step
+    beta: float = 1.0  # FAC: weight of ||a - M_pi(s)||^2 in the actor loss; 0 = no policy prior
+    bf16: bool = False  # bf16 autocast (+ channels_last for the encoder): 2-3x on CPUs with AMX
+    device: str = "auto"
+
+
+def resolve_device(name: str) -> torch.device:
+    return torch.device(("cuda" if torch.cuda.is_available() else "cpu") if name == "auto" else name)
+
+
+def orthogonal_init(m: nn.Module) -> None:
+    if isinstance(m, nn.Linear):
+        nn.init.orthogonal_(m.weight.data)
+        m.bias.data.fill_(0.0)
+    elif isinstance(m, nn.Conv2d):
+        nn.init.orthogonal_(m.weight.data, nn.init.calculate_gain("relu"))
+        m.bias.data.fill_(0.0)
+
+
+class RandomShift(nn.Module):
+    """Pad by `pad` pixels (replicate) and crop back at a random offset, per image (DrQ)."""
+
+    def __init__(self, pad: int = 4) -> None:
+        super().__init__()
+        self.pad = pad
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n, _, h, w = x.shape
+        assert h == w
+        x = F.pad(x, (self.pad,) * 4, mode="replicate")
+        eps = 1.0 / (h + 2 * self.pad)
+        arange = torch.linspace(-1.0 + eps, 1.0 - eps, h + 2 * self.pad, device=x.device)[:h]
+        arange = arange.unsqueeze(0).repeat(h, 1).unsqueeze(2)
+        base_grid = torch.cat([arange, arange.transpose(1, 0)], dim=2)
+        base_grid = base_grid.unsqueeze(0).repeat(n, 1, 1, 1)
+        shift = torch.randint(0, 2 * self.pad + 1, (n, 1, 1, 2), device=x.device, dtype=x.dtype)
+        grid = base_grid + shift * (2.0 / (h + 2 * self.pad))
+        return F.grid_sample(x, grid, padding_mode="zeros", align_corners=False)
+
+
+class Encoder(nn.Module):
+    """4 conv 3x3 layers (32 channels, first stride 2) on obs/255 - 0.5 -> 32*35*35 at 84 px."""
+
+    def __init__(self, in_channels: int, image_size: int = 84) -> None:
+        super().__init__()
+        self.convnet = nn.Sequential(
+            nn.Conv2d(in_channels, 32, 3, stride=2), nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=1), nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=1), nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=1), nn.ReLU(),
+        )  # fmt: skip
+        side = (image_size - 3) // 2 + 1 - 6
+        self.repr_dim = 32 * side * side
+        self.apply(orthogonal_init)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.convnet(obs / 255.0 - 0.5).flatten(1)
+
+
+def mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Linear(inp, hidden), nn.ReLU(inplace=True),
+        nn.Linear(hidden, hidden), nn.ReLU(inplace=True),
+        nn.Linear(hidden, out),
+    )  # fmt: skip
+
+
+def trunk(repr_dim: int, feature_dim: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(repr_dim, feature_dim), nn.LayerNorm(feature_dim), nn.Tanh())
+
+
+class Actor(nn.Module):
+    def __init__(self, repr_dim: int, action_dim: int, feature_dim: int, hidden_dim: int) -> None:
+        super().__init__()
+        self.trunk = trunk(repr_dim, feature_dim)
+        self.policy = mlp(feature_dim, hidden_dim, action_dim)
+        self.apply(orthogonal_init)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.policy(self.trunk(h)))  # the mean action
+
+
+class Critic(nn.Module):
+    def __init__(self, repr_dim: int, action_dim: int, feature_dim: int, hidden_dim: int) -> None:
+        super().__init__()
+        self.trunk = trunk(repr_dim, feature_dim)
+        self.q1 = mlp(feature_dim + action_dim, hidden_dim, 1)
+        self.q2 = mlp(feature_dim + action_dim, hidden_dim, 1)
+        self.apply(orthogonal_init)
+
+    def forward(self, h: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = torch.cat([self.trunk(h), action], dim=-1)
+        return self.q1(x), self.q2(x)
+
+
+def sample_action(mu: torch.Tensor, std: float, clip: float | None) -> torch.Tensor:
+    """mu + clip(N(0, std^2), -clip, clip), kept inside (-1, 1) with a straight-through clamp."""
+    eps = torch.randn_like(mu) * std
+    if clip is not None:
+        eps = eps.clamp(-clip, clip)
+    x = mu + eps
+    clamped = x.clamp(-1.0 + 1e-6, 1.0 - 1e-6)
+    return x - x.detach() + clamped.detach()
+
+
+class DrQV2Agent:
+    def __init__(self, cfg: AgentConfig, obs_shape: tuple[int, ...], action_dim: int = 4) -> None:
+        self.cfg, self.action_dim = cfg, action_dim
+        self.device = resolve_device(cfg.device)
+        pixels = cfg.obs == "pixels"
+        self.encoder = (Encoder(obs_shape[0], obs_shape[-1]) if pixels else nn.Identity()).to(self.device)
+        repr_dim = self.encoder.repr_dim if pixels else obs_shape[0]
+        args = (repr_dim, action_dim, cfg.feature_dim, cfg.hidden_dim)
+        self.actor = Actor(*args).to(self.device)
+        self.critic = Critic(*args).to(self.device)
+        self.critic_target = Critic(*args).to(self.device)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.aug = RandomShift(4) if pixels else nn.Identity()
+        if pixels and cfg.bf16:
+            self.encoder = self.encoder.to(memory_format=torch.channels_last)
+        self.encoder_opt = torch.optim.Adam(self.encoder.parameters(), lr=cfg.lr) if pixels else None
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr)
+
+    def std(self, step: int) -> float:
+        mix = min(max(step / self.cfg.std_steps, 0.0), 1.0)
+        return (1.0 - mix) * self.cfg.std_init + mix * self.cfg.std_final
+
+    def autocast(self):
+        if not self.cfg.bf16:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device.type, dtype=torch.bfloat16)
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.cfg.obs == "pixels":
+            obs = obs.float()
+            if self.cfg.bf16:
+                obs = obs.contiguous(memory_format=torch.channels_last)
+        with self.autocast():
+            return self.encoder(obs).float()
+
+    @torch.no_grad()
+    def act(self, obs, step: int, eval_mode: bool):
+        """One action for one observation (a numpy array), as numpy."""
+        h = self.encode(torch.as_tensor(obs, device=self.device).unsqueeze(0))
+        mu = self.actor(h)
+        if eval_mode:
+            action = mu
+        elif step < self.cfg.num_expl_steps:
+            action = torch.empty_like(mu).uniform_(-1.0, 1.0)
+        else:
+            action = sample_action(mu, self.std(step), clip=None)
+        return action[0].cpu().numpy()
+
+    @torch.no_grad()
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        """min_k Q_k(s, pi(s)): the oracle value prior reads a trained agent through this."""
+        h = self.encode(obs.to(self.device))
+        return torch.min(*self.critic(h, self.actor(h))).squeeze(-1)
+
+    def update(self, batch: dict[str, torch.Tensor], step: int) -> dict[str, float]:
+        b = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
+        obs = self.encode(self.aug(b["obs"].float()))
+        with torch.no_grad():
+            next_obs = self.encode(self.aug(b["next_obs"].float()))
+        metrics = self.update_critic(obs, b["action"], b["reward"], b["discount"], next_obs, step)
+        metrics.update(self.update_actor(obs.detach(), b["prior_action"], step))
+        with torch.no_grad():  # Polyak-averaged target critic
+            for p, tp in zip(self.critic.parameters(), self.critic_target.parameters()):
+                tp.lerp_(p, self.cfg.critic_target_tau)
+        return metrics
+
+    def update_critic(self, obs, action, reward, discount, next_obs, step) -> dict[str, float]:
+        with torch.no_grad():
+            next_action = sample_action(self.actor(next_obs), self.std(step), self.cfg.stddev_clip)
+            target_q = reward + discount * torch.min(*self.critic_target(next_obs, next_action))
+        q1, q2 = self.critic(obs, action)
+        loss = F.mse_loss(q1, target_q) + F.mse_loss(q2, target_q)
+        if self.encoder_opt is not None:
+            self.encoder_opt.zero_grad(set_to_none=True)
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss.backward()  # the encoder learns through the critic only
+        self.critic_opt.step()
+        if self.encoder_opt is not None:
+            self.encoder_opt.step()
+        return {"critic_loss": loss.item(), "q": q1.mean().item(), "target_q": target_q.mean().item()}
+
+    def update_actor(self, obs, prior_action, step) -> dict[str, float]:
+        action = sample_action(self.actor(obs), self.std(step), self.cfg.stddev_clip)
+        q = torch.min(*self.critic(obs, action))
+        loss = -q.mean()
+        prior_gap = ((action - prior_action) ** 2).sum(-1).mean()
+        if self.cfg.beta:  # FAC: pull the actor toward the policy prior M_pi(s|T)
+            loss = loss + self.cfg.beta * prior_gap
+        self.actor_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_opt.step()
+        return {"actor_loss": loss.item(), "prior_gap": prior_gap.item()}
+
+    def modules(self) -> dict[str, nn.Module | torch.optim.Optimizer]:
+        mods = {"encoder": self.encoder, "actor": self.actor, "critic": self.critic,
+                "critic_target": self.critic_target, "actor_opt": self.actor_opt,
+                "critic_opt": self.critic_opt}  # fmt: skip
+        if self.encoder_opt is not None:
+            mods["encoder_opt"] = self.encoder_opt
+        return mods
+
+    def state_dict(self) -> dict:
+        return {name: m.state_dict() for name, m in self.modules().items()}
+
+    def load_state_dict(self, state: dict) -> None:
+        mods = self.modules()
+        if set(state) != set(mods):
+            raise ValueError(f"agent checkpoint has parts {sorted(state)}, expected {sorted(mods)}")
+        for name, m in mods.items():
+            m.load_state_dict(state[name])

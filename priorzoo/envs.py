@@ -1,0 +1,128 @@
+"""Meta-World episodes the way the paper runs them.
+
+- action repeat (default 2), horizon in frames (FACTS: ROT counts it before action repeat), so an
+  episode of 125 frames is 63 agent steps, the last one repeating once;
+- observations: the 39-dim state and, when rendering, one 84x84 RGB frame per agent step, shown
+  upright (MuJoCo's corner cameras render upside-down; we flip rows) with the fast offscreen
+  settings (no shadows, reflections or multisampling: ~10x faster on CPU, FACTS.md);
+- success is reported per agent step as "success at any sub-step"; an episode succeeds if any of
+  its steps did (Meta-World's flag is not sticky);
+- every episode is seeded on its own (`reset(episode_seed)`), so a resumed run or an evaluation
+  replays exactly the same layouts; with `layout="random"` each episode seed draws its own object
+  and goal positions, with `layout="fixed"` every episode uses the layout of the run seed.
+
+Keep one rendering env per process (several GL contexts in one process can draw into each other);
+the trainer uses the same env for training and evaluation episodes for this reason.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from priorzoo.errors import UsageError
+from priorzoo.tasks import Task
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+STATE_DIM = 39
+ACTION_DIM = 4
+LAYOUTS = ("random", "fixed")
+
+
+@dataclass
+class Step:
+    """What one agent step (or a reset) returns."""
+
+    state: np.ndarray  # (39,) float32
+    frame: np.ndarray | None  # (3, H, W) uint8 when rendering
+    reward: float  # Meta-World's dense reward, summed over the repeated sub-steps
+    success: float  # 1.0 if the task was solved at any sub-step of this step
+    last: bool  # the horizon was reached
+    info: dict = field(default_factory=dict)
+
+
+class MetaWorldEnv:
+    def __init__(
+        self,
+        task: Task,
+        seed: int,
+        render: bool = False,
+        action_repeat: int = 2,
+        image_size: int = 84,
+        layout: str = "random",
+        camera: str | None = None,
+    ) -> None:
+        from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
+
+        if layout not in LAYOUTS:
+            raise UsageError(f"unknown layout '{layout}'; accepted: {', '.join(LAYOUTS)}")
+        self.task, self.seed, self.layout = task, seed, layout
+        self.action_repeat, self.image_size = action_repeat, image_size
+        self.camera = camera or task.camera
+        env = ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{task.env_id}-goal-observable"](seed=seed)
+        env.max_path_length = task.horizon
+        # Draw layouts from the env's own seeded generator, never from the global numpy RNG.
+        env.seeded_rand_vec = True
+        env._freeze_rand_vec = layout == "fixed"
+        self._env = env
+        self._renderer = None
+        if render:
+            import mujoco
+
+            if mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_CAMERA, self.camera) < 0:
+                cams = [env.model.camera(i).name for i in range(env.model.ncam)]
+                raise UsageError(f"unknown camera '{self.camera}'; accepted: {', '.join(cams)}")
+            env.model.vis.quality.offsamples = 0
+            env.model.light_castshadow[:] = 0
+            env.model.mat_reflectance[:] = 0
+            self._renderer = mujoco.Renderer(env.model, image_size, image_size)
+
+    @property
+    def renders(self) -> bool:
+        return self._renderer is not None
+
+    @property
+    def steps_per_episode(self) -> int:
+        return -(-self.task.horizon // self.action_repeat)
+
+    def render(self) -> np.ndarray:
+        assert self._renderer is not None, "env was built with render=False"
+        self._renderer.update_scene(self._env.data, camera=self.camera)
+        img = self._renderer.render()[::-1]  # upright
+        return np.ascontiguousarray(img.transpose(2, 0, 1))
+
+    def reset(self, episode_seed: int) -> Step:
+        if self.layout == "random":
+            self._env.seed(int(episode_seed))
+        state, _ = self._env.reset()
+        self._solved = False
+        return Step(state.astype(np.float32), self._frame(), 0.0, 0.0, False)
+
+    def step(self, action: np.ndarray) -> Step:
+        action = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
+        reward, success, last, info = 0.0, 0.0, False, {}
+        for _ in range(self.action_repeat):
+            state, r, _, truncated, info = self._env.step(action)
+            reward += float(r)
+            success = max(success, float(info["success"]))
+            if truncated:
+                last = True
+                break
+        return Step(state.astype(np.float32), self._frame(), reward, success, last, info)
+
+    def _frame(self) -> np.ndarray | None:
+        return self.render() if self._renderer is not None else None
+
+    @property
+    def unwrapped(self):
+        """The Meta-World env itself (scripted policies and goal capture read it)."""
+        return self._env
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._env.close()

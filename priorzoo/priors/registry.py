@@ -1,0 +1,156 @@
+"""The prior zoo's registry: `@register_prior` on a factory, `build_prior(spec, task, seed)`.
+
+A provider family lives in one small module; importing `priorzoo.priors` imports them all.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from priorzoo.errors import UsageError, unknown
+from priorzoo.priors.base import KINDS, Prior
+from priorzoo.priors.spec import PriorSpec, parse_spec
+from priorzoo.tasks import Task
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    low: float
+    high: float
+    default: float
+    unit: str = ""
+
+
+@dataclass(frozen=True)
+class Provider:
+    kind: str
+    name: str
+    factory: Callable[..., Prior]
+    description: str
+    needs: frozenset[str] = frozenset()  # observation keys (see priors.base)
+    params: tuple[Param, ...] = ()
+    checkpoint: bool = False  # needs a source: `NAME@PATH`
+    wraps: bool = False  # transforms a base policy: `NAME:PRIOR`, default base `expert`
+    extra: tuple[str, ...] = field(default=())  # other things it needs, for `priors list`
+
+    def requirements(self) -> str:
+        parts = sorted(self.needs) + list(self.extra) + (["base's"] if self.wraps else [])
+        if self.checkpoint:
+            parts.append("checkpoint")
+        return ", ".join(parts) or "-"
+
+    def signature(self) -> str:
+        return self.name + "".join(f"-{p.name.upper()}" for p in self.params)
+
+
+_REGISTRY: dict[tuple[str, str], Provider] = {}
+
+
+def register_prior(kind: str, name: str, description: str, **options) -> Callable:
+    """Decorator: register `factory(task, seed, *params, source=..., base=...) -> Prior`."""
+    assert kind in KINDS, kind
+
+    def decorate(factory: Callable[..., Prior]) -> Callable[..., Prior]:
+        key = (kind, name)
+        assert key not in _REGISTRY, f"prior {kind}={name} registered twice"
+        needs = options.pop("needs", getattr(factory, "needs", frozenset()))
+        _REGISTRY[key] = Provider(kind, name, factory, description, frozenset(needs), **options)
+        return factory
+
+    return decorate
+
+
+def list_priors(kind: str | None = None) -> list[Provider]:
+    _load_families()
+    return [p for (k, _), p in sorted(_REGISTRY.items()) if kind in (None, k)]
+
+
+def get_provider(spec: PriorSpec) -> Provider:
+    _load_families()
+    names = [n for (k, n) in _REGISTRY if k == spec.kind] + ["none"]
+    if (spec.kind, spec.name) not in _REGISTRY:
+        for known in names:  # `discretized-x`: a known name followed by something not a number
+            if spec.name.startswith(known + "-"):
+                bad = spec.name[len(known) + 1 :].split("-")[0]
+                raise UsageError(f"bad prior spec '{spec}': '{bad}' is not a number")
+        raise unknown(f"{spec.kind} prior", spec.name, names)
+    return _REGISTRY[(spec.kind, spec.name)]
+
+
+def resolve_params(spec: PriorSpec, provider: Provider) -> tuple[float, ...]:
+    """The spec's numbers, checked against the provider's ranges, defaults filled in."""
+    if len(spec.params) > len(provider.params):
+        takes = provider.signature() if provider.params else f"{provider.name} (no numbers)"
+        raise UsageError(f"bad prior spec '{spec}': too many numbers; accepted: {takes}")
+    values = list(spec.params) + [p.default for p in provider.params[len(spec.params) :]]
+    for value, param in zip(values, provider.params):
+        if not param.low <= value <= param.high:
+            raise UsageError(
+                f"bad prior spec '{spec}': {param.name} {value:g} out of range; "
+                f"accepted: {param.low:g} to {param.high:g}{param.unit}"
+            )
+    return tuple(values)
+
+
+def validate(spec: PriorSpec) -> None:
+    """Check a spec fully (names, numbers, base, source present) without building it."""
+    if spec.name == "none":
+        if spec.params or spec.source or spec.base:
+            raise UsageError(f"bad prior spec '{spec}': 'none' takes no numbers, base or source")
+        return
+    provider = get_provider(spec)
+    resolve_params(spec, provider)
+    if provider.checkpoint and spec.source is None:
+        raise UsageError(f"prior '{spec}' needs a checkpoint: {spec.kind}={spec.name}@PATH")
+    if provider.checkpoint:
+        resolve_source(spec.source)
+    if not provider.checkpoint and spec.source is not None:
+        raise UsageError(f"prior '{spec}' takes no checkpoint source (remove '@{spec.source}')")
+    if spec.base is not None:
+        if not provider.wraps:
+            raise UsageError(f"prior '{spec}': {spec.name} does not take a base prior (':')")
+        validate(spec.base)
+
+
+def base_spec(spec: PriorSpec) -> PriorSpec:
+    return spec.base or PriorSpec(spec.kind, "expert")
+
+
+def needs_of(spec: PriorSpec) -> frozenset[str]:
+    """Observation keys a spec reads, its base prior's included."""
+    if spec.name == "none":
+        return frozenset()
+    provider = get_provider(spec)
+    return provider.needs | (needs_of(base_spec(spec)) if provider.wraps else frozenset())
+
+
+def build_prior(spec: PriorSpec | str, task: Task, seed: int) -> Prior | None:
+    """Build the prior a spec names for `task`; `KIND=none` gives None."""
+    spec = parse_spec(spec) if isinstance(spec, str) else spec
+    validate(spec)
+    if spec.name == "none":
+        return None
+    provider = get_provider(spec)
+    kwargs = {}
+    if provider.checkpoint:
+        kwargs["source"] = resolve_source(spec.source)
+    if provider.wraps:
+        kwargs["base"] = build_prior(base_spec(spec), task, seed)
+    return provider.factory(task, seed, *resolve_params(spec, provider), **kwargs)
+
+
+def resolve_source(source: str) -> Path:
+    """A local checkpoint path (file or folder), checked to exist and be readable."""
+    if source.startswith("hf:"):
+        raise UsageError(f"hub source '{source}' needs the hub support (priorzoo.hub), not installed yet")
+    path = Path(source).expanduser()
+    if not path.exists():
+        raise UsageError(f"checkpoint '{source}' not found")
+    return path
+
+
+def _load_families() -> None:
+    import priorzoo.priors  # noqa: F401  (registers every family)

@@ -1,0 +1,75 @@
+"""The three priors of one run, evaluated together once per observation."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from priorzoo.errors import UsageError
+from priorzoo.priors.base import KINDS, Obs, Prior
+from priorzoo.priors.registry import build_prior, needs_of, validate
+from priorzoo.priors.spec import PriorSpec, parse_spec
+from priorzoo.tasks import Task
+
+# What a run uses for a kind the user does not name. The crude expert-derived policy prior and
+# ground-truth success make FAC runnable out of the box; the value prior is off until a trained
+# in-domain value ships in the zoo.
+DEFAULT_SPECS = {"policy": "discretized", "value": "none", "success": "env"}
+
+
+def resolve_specs(overrides: list[str] | tuple[str, ...] = (), defaults=None) -> dict[str, PriorSpec]:
+    """Defaults overridden by `KIND=...` specs; naming a kind twice is an error."""
+    specs = {k: parse_spec(f"{k}={v}") for k, v in (defaults or DEFAULT_SPECS).items()}
+    seen: set[str] = set()
+    for text in overrides:
+        spec = parse_spec(text)
+        if spec.kind in seen:
+            raise UsageError(f"prior kind '{spec.kind}' given twice ('{text}')")
+        seen.add(spec.kind)
+        specs[spec.kind] = spec
+    for spec in specs.values():
+        validate(spec)
+    return specs
+
+
+@dataclass
+class PriorSet:
+    policy: Prior | None
+    value: Prior | None
+    success: Prior | None
+
+    @classmethod
+    def build(cls, specs: dict[str, PriorSpec], task: Task, seed: int) -> PriorSet:
+        return cls(*(build_prior(specs[k], task, seed) for k in KINDS))
+
+    @staticmethod
+    def needs(specs: dict[str, PriorSpec]) -> frozenset[str]:
+        return frozenset().union(*(needs_of(s) for s in specs.values()))
+
+    def items(self) -> list[tuple[str, Prior]]:
+        return [(k, p) for k, p in zip(KINDS, (self.policy, self.value, self.success)) if p]
+
+    def __call__(self, obs: Obs) -> dict[str, np.ndarray]:
+        """Batched outputs; a prior switched off contributes zeros (its FAC term is off too)."""
+        n = len(next(iter(obs.values())))
+        out = {
+            "prior_action": np.zeros((n, 4), np.float32),
+            "prior_value": np.zeros(n, np.float32),
+            "prior_success": np.zeros(n, np.float32),
+        }
+        for kind, prior in self.items():
+            key = {"policy": "prior_action", "value": "prior_value", "success": "prior_success"}[kind]
+            out[key] = np.asarray(prior(obs), np.float32).reshape(out[key].shape)
+        return out
+
+    def begin_episode(self, env, episode_seed: int) -> None:
+        for _, prior in self.items():
+            prior.begin_episode(env, episode_seed)
+
+    def state_dict(self) -> dict:
+        return {k: p.state_dict() for k, p in self.items()}
+
+    def load_state_dict(self, state: dict) -> None:
+        for k, p in self.items():
+            p.load_state_dict(state[k])

@@ -1,0 +1,80 @@
+"""The prior spec grammar, used everywhere a prior is named.
+
+    SPEC   := KIND "=" PRIOR
+    PRIOR  := "none" | NAME ["-" NUMBER {"-" NUMBER}] [":" PRIOR] ["@" SOURCE]
+    SOURCE := a local path | "hf:" ORG "/" NAME ["@" REVISION]
+
+Examples: `policy=expert`, `policy=discretized-50` (discretized expert, 50% uniform noise),
+`policy=discretized-20:distilled@model_cards/distilled` (discretize another policy prior),
+`success=noisy-1.7-9.9` (1.7% false positives, 9.9% false negatives), `value=oracle@runs/x`,
+`value=none` (the ablation). Numbers are the provider's parameters in the order `priors list`
+shows them; whether a name takes them is checked by the registry.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from priorzoo.errors import UsageError, unknown
+from priorzoo.priors.base import KINDS
+
+_NAME = re.compile(r"^([a-z][a-z0-9_]*(?:-[a-z][a-z0-9_]*)*)((?:-[^-:@]*)*)$")
+
+
+@dataclass(frozen=True)
+class PriorSpec:
+    kind: str
+    name: str  # "none" switches the prior off
+    params: tuple[float, ...] = ()
+    source: str | None = None
+    base: PriorSpec | None = None  # the policy a wrapper (e.g. discretized) transforms
+
+    def __str__(self) -> str:
+        return f"{self.kind}={self.body()}"
+
+    def body(self) -> str:
+        text = self.name + "".join(f"-{p:g}" for p in self.params)
+        if self.base is not None:
+            text += f":{self.base.body()}"
+        if self.source is not None:
+            text += f"@{self.source}"
+        return text
+
+
+def parse_spec(text: str) -> PriorSpec:
+    """Parse `KIND=PRIOR`; bad syntax raises UsageError naming the bad part."""
+    if "=" not in text:
+        raise UsageError(f"bad prior spec '{text}': expected KIND=NAME, e.g. policy=discretized-50")
+    kind, _, body = text.partition("=")
+    kind = kind.strip()
+    if kind not in KINDS:
+        raise unknown("prior kind", kind, KINDS)
+    return _parse_body(kind, body.strip(), text)
+
+
+def _parse_body(kind: str, body: str, text: str) -> PriorSpec:
+    at, colon = body.find("@"), body.find(":")
+    base, source = None, None
+    if colon >= 0 and (at < 0 or colon < at):  # NAME:PRIOR, the source belongs to the inner prior
+        head, rest = body[:colon], body[colon + 1 :]
+        base = _parse_body(kind, rest, text)
+    elif at >= 0:  # NAME@SOURCE; a Hub source may itself hold '@REVISION'
+        head, source = body[:at], body[at + 1 :]
+        if not source:
+            raise UsageError(f"bad prior spec '{text}': empty source after '@'")
+    else:
+        head = body
+    match = _NAME.match(head)
+    if not match:
+        raise UsageError(f"bad prior spec '{text}': '{head}' is not NAME or NAME-NUMBER")
+    name, suffix = match.group(1), match.group(2)
+    params = []
+    for part in suffix.split("-")[1:]:
+        try:
+            params.append(float(part))
+        except ValueError:
+            raise UsageError(
+                f"bad prior spec '{text}': '{part}' in '{head}' is not a number"
+            ) from None
+    return PriorSpec(kind, name, tuple(params), source, base)

@@ -1,0 +1,305 @@
+"""The training loop: collect, update, evaluate, checkpoint, resume.
+
+A run directory holds `config.json`, `eval.csv`, `train.csv`, `replay/` (one file per finished
+episode) and `checkpoint.pt`. Evaluations and checkpoints happen at episode boundaries; every
+evaluation is followed by a checkpoint that also holds all logged rows, and the CSVs are then
+rewritten from it atomically. A run killed at any moment (SIGKILL included) resumes from its last
+checkpoint: the work since then is redone exactly (every RNG is in the checkpoint and every
+episode is seeded by its index), so the resumed run's results match an uninterrupted one.
+Ctrl-C finishes the current episode, checkpoints and exits; a second Ctrl-C exits at once.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from priorzoo.agent.drqv2 import DrQV2Agent
+from priorzoo.agent.replay import Replay, transition_rewards
+from priorzoo.config import TrainConfig
+from priorzoo.envs import ACTION_DIM, STATE_DIM, MetaWorldEnv, Step
+from priorzoo.errors import UsageError
+from priorzoo.priors import PriorSet, parse_spec
+from priorzoo.tasks import get_task
+
+CHECKPOINT = "checkpoint.pt"
+EVAL_FIELDS = ["frame", "step", "episode", "success_rate", "return", "wall_time"]
+TRAIN_FIELDS = ["frame", "episode", "success", "return", "reward", "critic_loss", "q", "prior_gap", "fps"]
+
+
+def episode_seed(run_seed: int, split: int, index: int) -> int:
+    """Independent, reproducible seed per (run, split, episode); split 0 = train, 1 = eval."""
+    return int(np.random.SeedSequence([run_seed, split, index]).generate_state(1)[0])
+
+
+@dataclass
+class Counters:
+    step: int = 0  # agent steps
+    frame: int = 0  # environment steps
+    episode: int = 0  # training episodes finished
+    evals: int = 0  # evaluations done
+    wall_time: float = 0.0  # seconds of training, summed over resumes
+    eval_rows: list[dict] = field(default_factory=list)
+    train_rows: list[dict] = field(default_factory=list)
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, out: Path, progress: bool = True) -> None:
+        self.cfg, self.out, self.show_progress = cfg, Path(out), progress
+        self.task = get_task(cfg.task)
+        specs = {k: parse_spec(v) for k, v in cfg.priors.items()}
+        self.needs = PriorSet.needs(specs)
+        self.env = MetaWorldEnv(self.task, cfg.seed, render=self.renders, action_repeat=cfg.action_repeat,
+                                image_size=cfg.image_size, layout=cfg.layout)  # fmt: skip
+        self.priors = PriorSet.build(specs, self.task, cfg.seed)
+        torch.manual_seed(cfg.seed)
+        pixels = cfg.obs == "pixels"
+        obs_shape = (3 * cfg.frame_stack, cfg.image_size, cfg.image_size) if pixels else (STATE_DIM,)
+        self.agent = DrQV2Agent(cfg.agent, obs_shape, ACTION_DIM)
+        self.replay = Replay(self.fields(), self.env.steps_per_episode, cfg.replay_capacity,
+                             "frame" if pixels else "state", cfg.frame_stack, cfg.nstep,
+                             cfg.discount, cfg.reward, cfg.seed)  # fmt: skip
+        self.c = Counters()
+        self._stop = 0
+
+    @property
+    def renders(self) -> bool:
+        return self.cfg.obs == "pixels" or "frame" in self.needs
+
+    def fields(self) -> dict:
+        f = {"state": ((STATE_DIM,), np.float32), "action": ((ACTION_DIM,), np.float32),
+             "env_reward": ((), np.float32), "success": ((), np.float32),
+             "prior_action": ((ACTION_DIM,), np.float32), "prior_value": ((), np.float32),
+             "prior_success": ((), np.float32)}  # fmt: skip
+        if self.renders:
+            f["frame"] = ((3, self.cfg.image_size, self.cfg.image_size), np.uint8)
+        return f
+
+    # ---- observations --------------------------------------------------------------------
+    def prior_obs(self, s: Step) -> dict[str, np.ndarray]:
+        obs = {"state": s.state[None], "success": np.array([s.success], np.float32)}
+        if s.frame is not None:
+            obs["frame"] = s.frame[None]
+        return obs
+
+    def agent_obs(self, frames: list[np.ndarray], s: Step) -> np.ndarray:
+        if self.cfg.obs == "state":
+            return s.state
+        idx = np.maximum(np.arange(len(frames) - self.cfg.frame_stack, len(frames)), 0)
+        return np.concatenate([frames[i] for i in idx], axis=0)
+
+    # ---- one episode -----------------------------------------------------------------------
+    def run_episode(self, seed: int, train: bool) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+        if train:
+            self.priors.begin_episode(self.env, seed)
+        s = self.env.reset(seed)
+        rows: list[dict] = []
+        frames: list[np.ndarray] = []
+        metrics: dict[str, float] = {}
+        while True:
+            if s.frame is not None:
+                frames.append(s.frame)
+            row = {"state": s.state, "env_reward": s.reward, "success": s.success}
+            if s.frame is not None:
+                row["frame"] = s.frame
+            if train:
+                row.update({k: v[0] for k, v in self.priors(self.prior_obs(s)).items()})
+            rows.append(row)
+            if s.last:
+                break
+            action = self.agent.act(self.agent_obs(frames, s), self.c.step, eval_mode=not train)
+            row["action"] = action
+            if train:
+                self.c.step += 1
+                if self.c.step * self.cfg.action_repeat >= self.cfg.num_seed_frames and \
+                        self.c.step % self.cfg.update_every_steps == 0:  # fmt: skip
+                    metrics = self.agent.update(self.replay.sample(self.cfg.batch_size), self.c.step)
+            s = self.env.step(action)
+            if train:
+                self.c.frame += self.frames_of(len(rows))
+        rows[-1]["action"] = np.zeros(ACTION_DIM, np.float32)
+        episode = {k: np.stack([np.asarray(r.get(k, 0.0), dtype) for r in rows])
+                   for k, (_, dtype) in self.fields().items()}  # fmt: skip
+        episode["action"] = np.stack([r["action"] for r in rows]).astype(np.float32)
+        return episode, metrics
+
+    def frames_of(self, steps_done: int) -> int:
+        """Frames the last agent step took (the final one may repeat fewer times)."""
+        return min(self.cfg.action_repeat, self.task.horizon - (steps_done - 1) * self.cfg.action_repeat)
+
+    def evaluate(self) -> dict:
+        successes, returns = [], []
+        for i in range(self.cfg.eval_episodes):
+            ep, _ = self.run_episode(episode_seed(self.cfg.seed, 1, i), train=False)
+            successes.append(float(ep["success"].max()))
+            returns.append(float(ep["env_reward"].sum()))
+        self.c.evals += 1
+        row = {"frame": self.c.frame, "step": self.c.step, "episode": self.c.episode,
+               "success_rate": float(np.mean(successes)), "return": float(np.mean(returns)),
+               "wall_time": round(self.c.wall_time, 2)}  # fmt: skip
+        self.c.eval_rows.append(row)
+        return row
+
+    # ---- the loop --------------------------------------------------------------------------
+    def train(self) -> list[dict]:
+        self.prepare_dir()
+        self.resume()
+        old = signal.signal(signal.SIGINT, self._on_sigint)
+        progress = Progress(self.cfg.frames, self.c.frame, self.show_progress, self.out.name)
+        try:
+            while True:
+                if self.c.frame >= self.c.evals * self.cfg.eval_every_frames or self.c.frame >= self.cfg.frames:
+                    if not self.c.eval_rows or self.c.eval_rows[-1]["frame"] != self.c.frame:
+                        progress.eval(self.evaluate())
+                    self.checkpoint()
+                if self.c.frame >= self.cfg.frames or self._stop:
+                    break
+                start, frame0 = time.perf_counter(), self.c.frame
+                ep, metrics = self.run_episode(episode_seed(self.cfg.seed, 0, self.c.episode), train=True)
+                self.replay.save_episode(self.out / "replay", self.c.episode, ep)
+                self.replay.add(ep)
+                self.c.episode += 1
+                elapsed = time.perf_counter() - start
+                self.c.wall_time += elapsed
+                self.c.train_rows.append(self.train_row(ep, metrics, (self.c.frame - frame0) / elapsed))
+                progress.update(self.c.frame)
+                if self.c.frame >= self.last_checkpoint_frame + self.cfg.checkpoint_every_frames:
+                    self.checkpoint()
+        finally:
+            signal.signal(signal.SIGINT, old)
+            progress.close()
+        if self._stop:
+            self.checkpoint()
+            raise KeyboardInterrupt
+        return self.c.eval_rows
+
+    def train_row(self, ep: dict, metrics: dict, fps: float) -> dict:
+        reward = float(np.sum(transition_rewards(ep, self.replay.reward)))
+        return {"frame": self.c.frame, "episode": self.c.episode, "success": float(ep["success"].max()),
+                "return": float(ep["env_reward"].sum()), "reward": round(reward, 4),
+                **{k: round(metrics.get(k, float("nan")), 5) for k in ("critic_loss", "q", "prior_gap")},
+                "fps": round(fps, 1)}  # fmt: skip
+
+    def _on_sigint(self, signum, frame) -> None:
+        self._stop += 1
+        if self._stop > 1:
+            raise KeyboardInterrupt
+        print("\ninterrupt: finishing this episode, then checkpointing (Ctrl-C again to quit now)",
+              file=sys.stderr)
+
+    # ---- run directory, checkpoint, resume ----------------------------------------------
+    def prepare_dir(self) -> None:
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            probe = self.out / ".write-test"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as e:
+            raise UsageError(f"cannot write to run directory '{self.out}': {e.strerror}") from None
+        cfg_path = self.out / "config.json"
+        if cfg_path.exists():
+            old = TrainConfig.from_dict(json.loads(cfg_path.read_text()))
+            diff = old.differences(self.cfg)
+            if diff:
+                raise UsageError(f"'{self.out}' holds a run with another config ({'; '.join(diff[:3])}); "
+                                 "use a new --out or the same settings")
+        atomic_write(cfg_path, self.cfg.dumps())
+
+    @property
+    def last_checkpoint_frame(self) -> int:
+        return getattr(self, "_ckpt_frame", 0)
+
+    def checkpoint(self) -> None:
+        state = {
+            "agent": self.agent.state_dict(),
+            "priors": self.priors.state_dict(),
+            "replay_rng": self.replay.rng.bit_generator.state,
+            "replay_episodes": self.replay.num_episodes,
+            "torch_rng": torch.get_rng_state(),
+            "counters": self.c.__dict__,
+        }
+        if torch.cuda.is_available():
+            state["cuda_rng"] = torch.cuda.get_rng_state_all()
+        tmp = self.out / (CHECKPOINT + ".tmp")
+        torch.save(state, tmp)
+        os.replace(tmp, self.out / CHECKPOINT)
+        self._ckpt_frame = self.c.frame
+        write_csv(self.out / "eval.csv", EVAL_FIELDS, self.c.eval_rows)
+        write_csv(self.out / "train.csv", TRAIN_FIELDS, self.c.train_rows)
+
+    def resume(self) -> None:
+        path = self.out / CHECKPOINT
+        if not path.exists():
+            return
+        state = torch.load(path, weights_only=True, map_location="cpu")
+        self.agent.load_state_dict(state["agent"])
+        self.priors.load_state_dict(state["priors"])
+        self.replay.load_episodes(self.out / "replay", state["replay_episodes"])
+        self.replay.rng.bit_generator.state = state["replay_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        if "cuda_rng" in state and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(state["cuda_rng"])
+        self.c = Counters(**state["counters"])
+        self._ckpt_frame = self.c.frame
+
+
+def atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_csv(path: Path, fields: list[str], rows: list[dict]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, path)
+
+
+class Progress:
+    """A rich progress bar on a terminal; one line per evaluation otherwise."""
+
+    def __init__(self, total: int, done: int, enabled: bool, name: str) -> None:
+        self.total, self.name, self.bar, self.last = total, name, None, "-"
+        self.start, self.done0 = time.perf_counter(), done
+        if enabled and sys.stderr.isatty():
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress as Bar, TextColumn, TimeRemainingColumn
+
+            self.bar = Bar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                           TextColumn("{task.fields[fps]} frames/s  success {task.fields[success]}"),
+                           TimeRemainingColumn(), transient=False)  # fmt: skip
+            self.bar.start()
+            self.id = self.bar.add_task(name, total=total, completed=done, fps="-", success="-")
+        self.enabled = enabled
+
+    def update(self, frame: int) -> None:
+        if self.bar is not None:
+            fps = (frame - self.done0) / max(time.perf_counter() - self.start, 1e-9)
+            self.bar.update(self.id, completed=frame, fps=f"{fps:.0f}", success=self.last)
+
+    def eval(self, row: dict) -> None:
+        self.last = f"{row['success_rate']:.0%}"
+        if self.bar is not None:
+            self.bar.update(self.id, success=self.last)
+        elif self.enabled:
+            print(f"[{self.name}] frame {row['frame']}/{self.total}  success {self.last}  "
+                  f"return {row['return']:.1f}", file=sys.stderr, flush=True)  # fmt: skip
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
+def train(cfg: TrainConfig, out: Path, progress: bool = True) -> list[dict]:
+    return Trainer(cfg, out, progress).train()
