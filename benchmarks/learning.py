@@ -20,10 +20,12 @@ from pathlib import Path
 import pandas as pd
 
 FRAMES = 100_000
+FAC_PRIORS = ["policy=discretized", "value=none", "success=env"]
 RUNS = [
-    *(dict(task=t, method="drqv2", seed=s) for t in ("drawer-close", "button-press-topdown") for s in (1, 2)),
-    *(dict(task="drawer-open", method="fac", seed=s, alpha=a, prior=["policy=discretized", "value=none", "success=env"])
-      for a in (100, 1) for s in (1, 2)),
+    *(dict(task="drawer-close", method="drqv2", seed=s) for s in (1, 2)),
+    *(dict(task="drawer-open", method="fac", seed=s, alpha=100, prior=FAC_PRIORS) for s in (1, 2)),
+    *(dict(task="button-press-topdown", method="drqv2", seed=s) for s in (1, 2)),
+    *(dict(task="drawer-open", method="fac", seed=s, alpha=1, prior=FAC_PRIORS) for s in (1, 2)),
 ]
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -100,26 +101,104 @@ def priors_show(spec: Annotated[str, typer.Argument(help="KIND=SPEC")]) -> None:
     print(f"about     {p.description}")
 
 
+@priors_app.command("eval")
+def priors_eval(
+    spec: Annotated[list[str], typer.Argument(help="one or more KIND=SPEC")],
+    task: Annotated[list[str], typer.Option("--task", "-t", help="task (repeatable); default: the paper's 8")] = None,
+    episodes: Annotated[int, typer.Option(help="episodes per measurement")] = 20,
+    seed: Annotated[int, typer.Option()] = 0,
+    out: Annotated[Optional[Path], typer.Option(help="CSV to write (resumes rows already there)")] = None,
+) -> None:
+    """Measure priors on their own: success alone, value-progress correlation, FP/FN rates."""
+    from priorzoo.priors.quality import markdown, quality_table
+    from priorzoo.tasks import PAPER_TASKS
+
+    table = quality_table(spec, task or list(PAPER_TASKS), episodes, seed, csv=out)
+    print(markdown(table))
+    if out:
+        print(f"written: {out}")
+
+
+@app.command()
+def bench(
+    suite: Annotated[Optional[str], typer.Argument(help="suite name in benchmarks/suites or a .toml path")] = None,
+    prior: PriorOpt = None,
+    tasks: Annotated[Optional[str], typer.Option(help="comma-separated tasks (default: the suite's)")] = None,
+    seeds: Annotated[Optional[int], typer.Option(help="seeds per task x variant")] = None,
+    frames: Annotated[Optional[int], typer.Option(help="frames per run")] = None,
+    obs: Annotated[Optional[str], typer.Option(help="state or pixels (default: the scale's)")] = None,
+    scale: Annotated[Optional[str], typer.Option(help="paper or cpu (default: paper with a GPU, else cpu)")] = None,
+    workers: Annotated[int, typer.Option(help="parallel runs")] = 2,
+    executor: Annotated[str, typer.Option(help="local (process pool) or ray")] = "local",
+    address: Annotated[Optional[str], typer.Option(help="Ray cluster address (default: a local Ray)")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="results directory (re-running resumes it)")] = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="list the runs and exit")] = False,
+) -> None:
+    """Run a suite of FAC variants over tasks x seeds; keep every result; render the report."""
+    import torch
+
+    from priorzoo.bench.executors import execute
+    from priorzoo.bench.store import prior_lines, write_bench_report, write_results
+    from priorzoo.bench.suite import DEFAULT_SUITE, expand, load_suite
+    from priorzoo.locks import DirLock
+
+    if workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}")
+    s = load_suite(suite or DEFAULT_SUITE)
+    scale = scale or ("paper" if torch.cuda.is_available() else "cpu")
+    task_list = tuple(t.strip() for t in tasks.split(",")) if tasks else None
+    runs = expand(s, scale, tuple(prior or ()), task_list, seeds, frames, obs)
+    out = out or Path("runs") / "bench" / f"{s.name}-{scale}"
+    hw = f"GPU {torch.cuda.get_device_name()}" if torch.cuda.is_available() else f"{os.cpu_count()} CPU cores, no GPU"
+    print(f"suite {s.name} ({s.description}); scale {scale} ({hw}); {len(runs)} runs -> {out}")
+    if dry_run:
+        for r in runs:
+            print(f"  {r.label:<60} {r.config.obs} {r.config.frames} frames  {' '.join(r.config.priors.values())}")
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    with DirLock(out, "bench"):
+        failed = execute(runs, out, workers, executor, address)
+        results = write_results(out)
+        print(f"results: {results}")
+        prior_lines(out, s.lines, sorted({r.task for r in runs}))
+        report = write_bench_report(out, {"scale": scale})
+        print(f"report: {report}")
+    if failed:
+        raise UsageError(f"{failed} run(s) failed; see the messages above and re-run to retry them")
+
+
+@app.command()
+def figures(
+    results: Annotated[Path, typer.Argument(help="a bench directory or its results.csv")],
+    out: Annotated[Path, typer.Option(help="report directory, e.g. reports/fig3")] = None,
+) -> None:
+    """Render success-rate curves, frames-to-threshold, IQM and improvement tables, and a report."""
+    from priorzoo.bench.store import write_bench_report
+
+    print(f"report: {write_bench_report(results, out=out or Path('reports') / 'figures')}")
+
+
+from priorzoo.hub_cli import cards, publish, pull  # noqa: E402  (typer commands of their own module)
+
+app.command()(publish)
+app.command()(pull)
+app.command()(cards)
+
+
 def main() -> None:
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)  # typer turns Ctrl-C into Abort and returns 130
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
-    except KeyboardInterrupt:
-        print("interrupted; progress up to the last checkpoint is kept", file=sys.stderr)
-        sys.exit(130)
     except typer.Exit as e:
         sys.exit(e.exit_code)
-    except Exception as e:  # click's own usage errors
-        import click
-
-        if isinstance(e, click.ClickException):
-            e.show()
-            sys.exit(e.exit_code)
-        if isinstance(e, click.exceptions.Abort):
-            sys.exit(130)
-        raise
+    except typer.TyperException as e:  # typer's own usage errors (unknown option, bad type, ...)
+        e.show()
+        sys.exit(e.exit_code)
+    if code == 130:
+        print("interrupted; progress up to the last checkpoint is kept", file=sys.stderr)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ from priorzoo.agent.replay import Replay, transition_rewards
 from priorzoo.config import TrainConfig
 from priorzoo.envs import ACTION_DIM, STATE_DIM, MetaWorldEnv, Step
 from priorzoo.errors import UsageError
+from priorzoo.locks import DirLock
 from priorzoo.priors import PriorSet, parse_spec
 from priorzoo.tasks import get_task
 
@@ -53,13 +54,19 @@ class Counters:
 
 
 class Trainer:
-    def __init__(self, cfg: TrainConfig, out: Path, progress: bool = True) -> None:
-        self.cfg, self.out, self.show_progress = cfg, Path(out), progress
+    def __init__(self, cfg: TrainConfig, out: Path, progress: bool = True, bar: bool = True,
+                 label: str | None = None) -> None:  # fmt: skip
+        self.cfg, self.out, self.show_progress, self.bar = cfg, Path(out), progress, bar
+        self.label = label or self.out.name
         self.task = get_task(cfg.task)
         specs = {k: parse_spec(v) for k, v in cfg.priors.items()}
         self.needs = PriorSet.needs(specs)
         self.env = MetaWorldEnv(self.task, cfg.seed, render=self.renders, action_repeat=cfg.action_repeat,
                                 image_size=cfg.image_size, layout=cfg.layout)  # fmt: skip
+        if self.renders and cfg.obs == "state" and progress:
+            readers = [str(s) for s in specs.values() if "frame" in PriorSet.needs({s.kind: s})]
+            print(f"note: rendering {cfg.image_size}x{cfg.image_size} frames for {', '.join(readers)} "
+                  "(the agent itself sees the state)", file=sys.stderr)  # fmt: skip
         self.priors = PriorSet.build(specs, self.task, cfg.seed)
         torch.manual_seed(cfg.seed)
         pixels = cfg.obs == "pixels"
@@ -69,7 +76,8 @@ class Trainer:
                              "frame" if pixels else "state", cfg.frame_stack, cfg.nstep,
                              cfg.discount, cfg.reward, cfg.seed)  # fmt: skip
         self.c = Counters()
-        self._stop = 0
+        self._stop = 0  # SIGINTs received
+        self._ckpt_frame = 0  # frame of the last checkpoint
 
     @property
     def renders(self) -> bool:
@@ -152,9 +160,14 @@ class Trainer:
     # ---- the loop --------------------------------------------------------------------------
     def train(self) -> list[dict]:
         self.prepare_dir()
-        self.resume()
+        with DirLock(self.out, "training run"):
+            self.check_config()
+            self.resume()
+            return self._train()
+
+    def _train(self) -> list[dict]:
         old = signal.signal(signal.SIGINT, self._on_sigint)
-        progress = Progress(self.cfg.frames, self.c.frame, self.show_progress, self.out.name)
+        progress = Progress(self.cfg.frames, self.c.frame, self.show_progress, self.bar, self.label)
         try:
             while True:
                 if self.c.frame >= self.c.evals * self.cfg.eval_every_frames or self.c.frame >= self.cfg.frames:
@@ -172,7 +185,7 @@ class Trainer:
                 self.c.wall_time += elapsed
                 self.c.train_rows.append(self.train_row(ep, metrics, (self.c.frame - frame0) / elapsed))
                 progress.update(self.c.frame)
-                if self.c.frame >= self.last_checkpoint_frame + self.cfg.checkpoint_every_frames:
+                if self.c.frame >= self._ckpt_frame + self.cfg.checkpoint_every_frames:
                     self.checkpoint()
         finally:
             signal.signal(signal.SIGINT, old)
@@ -205,6 +218,8 @@ class Trainer:
             probe.unlink()
         except OSError as e:
             raise UsageError(f"cannot write to run directory '{self.out}': {e.strerror}") from None
+
+    def check_config(self) -> None:
         cfg_path = self.out / "config.json"
         if cfg_path.exists():
             old = TrainConfig.from_dict(json.loads(cfg_path.read_text()))
@@ -213,10 +228,6 @@ class Trainer:
                 raise UsageError(f"'{self.out}' holds a run with another config ({'; '.join(diff[:3])}); "
                                  "use a new --out or the same settings")
         atomic_write(cfg_path, self.cfg.dumps())
-
-    @property
-    def last_checkpoint_frame(self) -> int:
-        return getattr(self, "_ckpt_frame", 0)
 
     def checkpoint(self) -> None:
         state = {
@@ -268,12 +279,12 @@ def write_csv(path: Path, fields: list[str], rows: list[dict]) -> None:
 
 
 class Progress:
-    """A rich progress bar on a terminal; one line per evaluation otherwise."""
+    """A rich progress bar on a terminal (unless `bar` is off); one line per evaluation otherwise."""
 
-    def __init__(self, total: int, done: int, enabled: bool, name: str) -> None:
+    def __init__(self, total: int, done: int, enabled: bool, bar: bool, name: str) -> None:
         self.total, self.name, self.bar, self.last = total, name, None, "-"
         self.start, self.done0 = time.perf_counter(), done
-        if enabled and sys.stderr.isatty():
+        if enabled and bar and sys.stderr.isatty():
             from rich.progress import BarColumn, MofNCompleteColumn, Progress as Bar, TextColumn, TimeRemainingColumn
 
             self.bar = Bar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
@@ -301,5 +312,7 @@ class Progress:
             self.bar.stop()
 
 
-def train(cfg: TrainConfig, out: Path, progress: bool = True) -> list[dict]:
-    return Trainer(cfg, out, progress).train()
+def train(cfg: TrainConfig, out: Path, progress: bool = True, bar: bool = True,
+          label: str | None = None) -> list[dict]:  # fmt: skip
+    """Train (or resume) the run in `out`; returns its evaluation rows."""
+    return Trainer(cfg, out, progress, bar, label).train()

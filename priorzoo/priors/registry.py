@@ -143,9 +143,13 @@ def build_prior(spec: PriorSpec | str, task: Task, seed: int) -> Prior | None:
 
 
 def resolve_source(source: str) -> Path:
-    """A local checkpoint path (file or folder), checked to exist and be readable."""
+    """A local checkpoint path (file or folder), checked to exist and be readable; or a Hub source
+    `hf:ORG/NAME[@REV]`, downloaded (or found in the Hugging Face cache) by priorzoo.hub, which
+    records the commit it resolved to in `priorzoo.hub.RESOLVED_SOURCES[source]`."""
     if source.startswith("hf:"):
-        raise UsageError(f"hub source '{source}' needs the hub support (priorzoo.hub), not installed yet")
+        from priorzoo.hub import resolve_hub_source
+
+        return resolve_hub_source(source)[0]
     path = Path(source).expanduser()
     if not path.exists():
         raise UsageError(f"checkpoint '{source}' not found")

@@ -16,6 +16,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+import numpy as np
+
 from priorzoo.errors import UsageError, unknown
 from priorzoo.priors.base import KINDS
 
@@ -34,12 +36,17 @@ class PriorSpec:
         return f"{self.kind}={self.body()}"
 
     def body(self) -> str:
-        text = self.name + "".join(f"-{p:g}" for p in self.params)
+        text = self.name + "".join(f"-{format_number(p)}" for p in self.params)
         if self.base is not None:
             text += f":{self.base.body()}"
         if self.source is not None:
             text += f"@{self.source}"
         return text
+
+
+def format_number(x: float) -> str:
+    """Shortest text that reads back as the same float, never in exponent form ('-' separates)."""
+    return np.format_float_positional(x, trim="-")
 
 
 def parse_spec(text: str) -> PriorSpec:

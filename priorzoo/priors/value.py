@@ -1,4 +1,4 @@
-"""Value priors that need no training of their own: the paper's oracle value.
+"""Value priors that need no training of their own: the paper's oracle value, a distance potential.
 
 `value=oracle-SCALE@RUN_DIR` reads a trained agent (a run directory of `priorzoo train` with
 `--obs state`) and returns `min_k Q_k(s, pi(s))` rescaled to [0, SCALE]: 0 at the 1st and SCALE
@@ -75,3 +75,22 @@ class OracleValue(ValuePrior):
     def __call__(self, obs: Obs) -> np.ndarray:
         q = self.raw(np.asarray(obs["state"], np.float32))
         return (self.scale * np.clip((q - self.low) / (self.high - self.low), 0.0, 1.0)).astype(np.float32)
+
+
+@register_prior(
+    "value",
+    "goal-distance",
+    "-SCALE * ||object - goal|| from the state: a privileged hand-made potential, "
+    "a stand-in value prior for CPU runs (not a foundation prior)",
+    params=(Param("scale", 0, 1000, 10),),
+    needs={"state"},
+)
+class GoalDistanceValue(ValuePrior):
+    # Meta-World's state: [4:7] is the first object's position, [36:39] the goal position.
+    def __init__(self, task: Task, seed: int, scale: float) -> None:
+        super().__init__(task, seed)
+        self.scale = scale
+
+    def __call__(self, obs: Obs) -> np.ndarray:
+        s = np.asarray(obs["state"], np.float32)
+        return (-self.scale * np.linalg.norm(s[:, 4:7] - s[:, 36:39], axis=1)).astype(np.float32)

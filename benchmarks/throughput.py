@@ -1,0 +1,167 @@
+"""Throughput: where a training step's time goes, and how the state loop compares with SB3.
+
+    python benchmarks/throughput.py [--frames 6000] [--threads 1] [--skip-pixels]
+
+Prints, all measured in this one process (so the ratios share the machine's load):
+  1. the state training loop (env + priors + replay + updates, after the seed phase) in env
+     frames/s, next to Stable-Baselines3 TD3 with the same hidden sizes (256, 256), batch 256,
+     one update per 2 agent steps, n-step 3, action repeat 2 — target: >= 2x SB3;
+  2. per-agent-step costs: env step, render, priors (each kind), act, replay sample, update;
+     the policy prior's share of a state training step (target <= 5%);
+  3. pixel DrQ-v2 updates/s at batch 256, fp32 and bf16 autocast + channels_last, and env
+     frames/s with 84x84 rendering.
+Requires the `baselines` extra (stable-baselines3) for part 1's comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from priorzoo.agent.drqv2 import AgentConfig, DrQV2Agent
+from priorzoo.config import make_config
+from priorzoo.envs import MetaWorldEnv
+from priorzoo.tasks import get_task
+from priorzoo.train import Trainer, episode_seed
+
+TASK = "drawer-open"
+
+
+def per_call(fn, n: int) -> float:
+    start = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - start) / n
+
+
+def our_loop(frames: int, priors: tuple[str, ...]) -> tuple[float, Trainer]:
+    cfg = make_config(TASK, obs="state", priors=priors, num_seed_frames=1000, frames=10**9)
+    tr = Trainer(cfg, out=Path(tempfile.mkdtemp()), progress=False)
+    i = 0
+    while tr.c.frame < cfg.num_seed_frames + 500:  # fill replay past the seed phase
+        ep, _ = tr.run_episode(episode_seed(0, 0, i), train=True)
+        tr.replay.add(ep)
+        i += 1
+    start_frame, start = tr.c.frame, time.perf_counter()
+    while tr.c.frame < start_frame + frames:
+        ep, _ = tr.run_episode(episode_seed(0, 0, i), train=True)
+        tr.replay.add(ep)
+        i += 1
+    return (tr.c.frame - start_frame) / (time.perf_counter() - start), tr
+
+
+def sb3_loop(frames: int) -> float:
+    import gymnasium as gym
+    from stable_baselines3 import TD3
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    class StateEnv(gym.Env):  # our episodes (action repeat 2, horizon) behind gymnasium's API
+        observation_space = gym.spaces.Box(-np.inf, np.inf, (39,), np.float32)
+        action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+
+        def __init__(self):
+            self.env, self.n, self.frames = MetaWorldEnv(get_task(TASK), seed=0), 0, 0
+
+        def reset(self, seed=None, options=None):
+            self.n += 1
+            return self.env.reset(self.n).state, {}
+
+        def step(self, action):
+            s = self.env.step(action)
+            self.frames += 2
+            return s.state, s.reward, False, s.last, {}
+
+    env = StateEnv()
+    model = TD3("MlpPolicy", env, learning_rate=1e-4, batch_size=256, tau=0.01, train_freq=(2, "step"),
+                gradient_steps=1, policy_delay=1, n_steps=3, learning_starts=500,
+                action_noise=NormalActionNoise(np.zeros(4), 0.2 * np.ones(4)),
+                policy_kwargs=dict(net_arch=[256, 256]), device="cpu", seed=0)  # fmt: skip
+    model.learn(total_timesteps=750)  # past learning_starts
+    start_frames, start = env.frames, time.perf_counter()
+    model.learn(total_timesteps=frames // 2, reset_num_timesteps=False)
+    return (env.frames - start_frames) / (time.perf_counter() - start)
+
+
+def breakdown(tr: Trainer) -> dict[str, float]:
+    env = MetaWorldEnv(get_task(TASK), seed=0)
+    s = env.reset(0)
+    action = np.zeros(4, np.float32)
+
+    def env_step():
+        nonlocal s
+        s = env.step(action) if not s.last else env.reset(1)
+
+    obs = tr.prior_obs(s)
+    costs = {"env step": per_call(env_step, 2000)}
+    for kind, prior in tr.priors.items():
+        costs[f"prior {kind} ({tr.cfg.priors[kind]})"] = per_call(lambda: prior(obs), 2000)
+    costs["act"] = per_call(lambda: tr.agent.act(s.state, 10**6, False), 2000)
+    costs["replay sample"] = per_call(lambda: tr.replay.sample(256), 200)
+    batch = tr.replay.sample(256)
+    costs["update (per update)"] = per_call(lambda: tr.agent.update(batch, 10**6), 200)
+    return costs
+
+
+def pixel_costs() -> dict[str, float]:
+    out = {}
+    for bf16 in (False, True):
+        agent = DrQV2Agent(AgentConfig(obs="pixels", bf16=bf16), (9, 84, 84))
+        batch = {"obs": torch.randint(0, 255, (256, 9, 84, 84), dtype=torch.uint8),
+                 "next_obs": torch.randint(0, 255, (256, 9, 84, 84), dtype=torch.uint8),
+                 "action": torch.rand(256, 4) * 2 - 1, "reward": torch.rand(256, 1),
+                 "discount": torch.full((256, 1), 0.97), "prior_action": torch.zeros(256, 4)}  # fmt: skip
+        agent.update(batch, 10**6)
+        out[f"pixel update b256 {'bf16+channels_last' if bf16 else 'fp32'} (updates/s)"] = 1 / per_call(
+            lambda: agent.update(batch, 10**6), 5)
+    env = MetaWorldEnv(get_task(TASK), seed=0, render=True)
+    s = env.reset(0)
+
+    def step():
+        nonlocal s
+        s = env.step(np.zeros(4, np.float32)) if not s.last else env.reset(1)
+
+    step()
+    out["env frames/s with 84x84 rendering"] = 2 / per_call(step, 300)
+    out["render only (frames/s)"] = 1 / per_call(env.render, 300)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=6000)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--skip-pixels", action="store_true")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {args.threads} thread(s), task {TASK}")
+
+    ours, tr = our_loop(args.frames, ("policy=discretized-50", "value=none", "success=env"))
+    theirs = sb3_loop(args.frames)
+    print("\n1. state training loop (env + priors + updates), env frames/s")
+    print(f"   priorzoo FAC (discretized-50 expert prior): {ours:8.1f}")
+    print(f"   SB3 TD3, same sizes/batch/update ratio:       {theirs:8.1f}")
+    print(f"   ratio: {ours / theirs:.2f}x  (target >= 2x)")
+
+    costs = breakdown(tr)
+    step = 1 / ours * tr.cfg.action_repeat  # seconds per agent step in the loop
+    print("\n2. per agent step (ms) and share of a training step")
+    for name, sec in costs.items():
+        per_step = sec / tr.cfg.update_every_steps if name.startswith("update") or name == "replay sample" else sec
+        print(f"   {name:<48} {sec * 1e3:8.3f} ms   {per_step / step:6.1%}")
+    print(f"   (one training step = {step * 1e3:.3f} ms; update and sample happen every "
+          f"{tr.cfg.update_every_steps} steps)")
+
+    if not args.skip_pixels:
+        print("\n3. pixel scale")
+        for name, value in pixel_costs().items():
+            print(f"   {name:<58} {value:8.2f}")
+
+
+if __name__ == "__main__":
+    main()

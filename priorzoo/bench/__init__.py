@@ -1,0 +1,1 @@
+"""Benchmark harness: suites, the results store, executors."""

@@ -1,0 +1,114 @@
+"""The results store: one directory per run, and a table derived from them.
+
+    OUT/runs/<suite>/<task>/<variant>/seed<S>-<run_id>/   config.json, eval.csv, ..., run.json
+    OUT/results.csv                                        one row per evaluation of every run
+
+`results.csv` is rebuilt from the run directories (atomically) after each run finishes and at
+the end, never appended to: a killed bench cannot leave it half-written or count a row twice,
+and re-running the bench only adds what is new. One bench process holds OUT/.lock at a time
+(priorzoo.locks), and each trainer holds its run directory's.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pandas as pd
+
+from priorzoo.bench.suite import RunSpec
+from priorzoo.errors import UsageError
+
+RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "return", "wall_time",
+                  "obs", "method", "policy", "value", "success", "run_id", "sources"]  # fmt: skip
+
+
+def write_run_meta(run: RunSpec, directory: Path, sources: dict[str, str]) -> None:
+    directory.mkdir(parents=True, exist_ok=True)
+    meta = {"suite": run.suite, "task": run.task, "variant": run.variant, "seed": run.seed,
+            "run_id": run.run_id, "sources": sources}  # fmt: skip
+    tmp = directory / "run.json.tmp"
+    tmp.write_text(json.dumps(meta, indent=2))
+    os.replace(tmp, directory / "run.json")
+
+
+def is_finished(run: RunSpec, directory: Path) -> bool:
+    """Its last evaluation is at (or past) the requested frames."""
+    path = directory / "eval.csv"
+    if not path.exists():
+        return False
+    ev = pd.read_csv(path)
+    return len(ev) > 0 and int(ev.frame.max()) >= run.config.frames
+
+
+def collect(out: Path) -> pd.DataFrame:
+    """The tidy table of every evaluation of every run under OUT/runs."""
+    frames = []
+    for meta_path in sorted((out / "runs").glob("**/run.json")):
+        directory = meta_path.parent
+        if not (directory / "eval.csv").exists():
+            continue
+        meta = json.loads(meta_path.read_text())
+        cfg = json.loads((directory / "config.json").read_text())
+        ev = pd.read_csv(directory / "eval.csv")
+        if ev.empty:
+            continue
+        for key in ("suite", "task", "variant", "seed", "run_id"):
+            ev[key] = meta[key]
+        ev["obs"], ev["method"] = cfg["obs"], cfg["method"]
+        for kind in ("policy", "value", "success"):
+            ev[kind] = cfg["priors"][kind].split("=", 1)[1]
+        ev["sources"] = json.dumps(meta.get("sources", {}), sort_keys=True)
+        frames.append(ev)
+    if not frames:
+        return pd.DataFrame(columns=RESULT_COLUMNS)
+    table = pd.concat(frames, ignore_index=True)
+    return table[RESULT_COLUMNS].sort_values(["suite", "task", "variant", "seed", "frame"], ignore_index=True)
+
+
+def write_results(out: Path) -> Path:
+    table = collect(out)
+    path = out / "results.csv"
+    tmp = out / "results.csv.tmp"
+    table.to_csv(tmp, index=False)
+    os.replace(tmp, path)
+    return path
+
+
+def prior_lines(out: Path, specs: tuple[str, ...] = (), tasks: list[str] | None = None) -> pd.DataFrame | None:
+    """Policy priors evaluated alone (the figures' horizontal lines), measured once per task and
+    kept in OUT/prior_lines.csv; with no specs, whatever that file already holds."""
+    from priorzoo.priors.quality import quality_table
+
+    csv = out / "prior_lines.csv"
+    if specs:
+        quality_table(specs, tasks or [], episodes=20, seed=0, csv=csv, progress=False)
+    if not csv.exists():
+        return None
+    q = pd.read_csv(csv)
+    q = q[q.kind == "policy"]
+    return pd.DataFrame({"task": q.task, "name": "alone: " + q.spec.str.split("=", n=1).str[1],
+                         "success_rate": q.success_rate})  # fmt: skip
+
+
+def write_bench_report(results: Path, meta: dict | None = None, out: Path | None = None) -> Path:
+    """The report (figure, tables, Markdown) of a bench directory or results CSV."""
+    import sys
+
+    from priorzoo.report.report import collect_meta, load_results, write_report
+
+    from priorzoo.bench.suite import load_suite
+
+    folder = results if results.is_dir() else results.parent
+    table = load_results(results)
+    order = []  # variants in their suite's order (the table itself is sorted by name)
+    for name in table.suite.unique():
+        try:
+            order += [v.name for v in load_suite(name).variants]
+        except UsageError:  # a suite file that is no longer around: keep the table's order
+            pass
+    order += [v for v in table.variant.unique() if v not in order]
+    full = {**collect_meta(" ".join(["priorzoo", *sys.argv[1:]])), **(meta or {})}
+    return write_report(table, out or folder / "report", prior_lines=prior_lines(folder), meta=full,
+                        variant_order=order)  # fmt: skip

@@ -1,0 +1,146 @@
+"""Benchmark suites: small declarative TOML files in benchmarks/suites/.
+
+    name = "fig3"
+    description = "..."
+    [scales.paper]                  # the paper's setting: pixels, its frames, 8 tasks, 3 seeds
+    obs = "pixels"; frames = 1000000; seeds = 3; tasks = [...]
+    [scales.cpu]                    # a state agent that finishes on a 2-core machine
+    obs = "state"; frames = 100000; seeds = 2; tasks = [...]
+    [defaults]                      # priors every variant starts from (kinds not named: DEFAULT_SPECS)
+    priors = ["value=goal-distance"]
+    [[variants]]
+    name = "no policy"; method = "fac"; priors = ["policy=none"]   # also alpha, beta
+    [[lines]]                       # priors evaluated alone, drawn as horizontal lines
+    spec = "policy=discretized"
+
+A scale may also set eval_every, eval_episodes and any other TrainConfig field under `train`.
+Priors of FAC variants resolve in this order, later wins: the method's defaults, the suite's
+[defaults], the user's `--prior` overrides, then the variant's own priors (an ablation's
+`policy=none` stays). Baseline variants (drqv2, drqv2-success) use only their own priors.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from priorzoo.config import TrainConfig, make_config
+from priorzoo.errors import UsageError, unknown
+from priorzoo.priors.spec import parse_spec
+from priorzoo.tasks import get_task
+
+SUITES_DIR = Path(__file__).resolve().parents[2] / "benchmarks" / "suites"
+SCALES = ("paper", "cpu")
+DEFAULT_SUITE = "fac"  # what `priorzoo bench` runs with no suite named
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    method: str = "fac"
+    priors: tuple[str, ...] = ()
+    alpha: float | None = None
+    beta: float | None = None
+
+
+@dataclass(frozen=True)
+class Scale:
+    obs: str
+    frames: int
+    seeds: int
+    tasks: tuple[str, ...]
+    eval_every: int = 10_000
+    eval_episodes: int = 20
+    train: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    description: str
+    scales: dict[str, Scale]
+    variants: tuple[Variant, ...]
+    defaults: tuple[str, ...] = ()
+    lines: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a suite: everything needed to train it and to find its directory again."""
+
+    suite: str
+    task: str
+    variant: str
+    seed: int
+    config: TrainConfig
+
+    @property
+    def run_id(self) -> str:
+        """Stable id of the configuration, ignoring fields a resume may change (frames, ...)."""
+        d = {k: v for k, v in self.config.to_dict().items() if k not in TrainConfig.RESUMABLE}
+        return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:10]
+
+    def directory(self, root: Path) -> Path:
+        slug = re.sub(r"[^a-z0-9]+", "-", self.variant.lower()).strip("-")
+        return root / "runs" / self.suite / self.task / slug / f"seed{self.seed}-{self.run_id}"
+
+    @property
+    def label(self) -> str:
+        return f"{self.suite}/{self.task}/{self.variant}/seed{self.seed}"
+
+
+def available_suites() -> list[str]:
+    return sorted(p.stem for p in SUITES_DIR.glob("*.toml"))
+
+
+def load_suite(name_or_path: str) -> Suite:
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = SUITES_DIR / f"{name_or_path}.toml"
+    if not path.is_file():
+        raise unknown("suite", name_or_path, available_suites())
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise UsageError(f"suite file '{path}' is not valid TOML: {e}") from None
+    try:
+        scales = {k: Scale(**{**v, "tasks": tuple(v["tasks"])}) for k, v in raw["scales"].items()}
+        variants = tuple(Variant(**{**v, "priors": tuple(v.get("priors", ()))}) for v in raw["variants"])
+        suite = Suite(raw.get("name", path.stem), raw.get("description", ""), scales, variants,
+                      tuple(raw.get("defaults", {}).get("priors", ())),
+                      tuple(line["spec"] for line in raw.get("lines", ())))  # fmt: skip
+    except (KeyError, TypeError) as e:
+        raise UsageError(f"suite file '{path}' is malformed: {e}") from None
+    for scale in suite.scales:
+        if scale not in SCALES:
+            raise unknown(f"scale in suite '{suite.name}'", scale, SCALES)
+    return suite
+
+
+def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tuple[str, ...] | None = None,
+           seeds: int | None = None, frames: int | None = None, obs: str | None = None) -> list[RunSpec]:  # fmt: skip
+    """Every run of a suite at a scale, with the user's overrides applied."""
+    if scale not in suite.scales:
+        raise unknown(f"scale of suite '{suite.name}'", scale, suite.scales)
+    sc = suite.scales[scale]
+    user = {parse_spec(s).kind: s for s in overrides}
+    runs = []
+    for task in tasks or sc.tasks:
+        task = get_task(task).name
+        for variant in suite.variants:
+            own = {parse_spec(s).kind: s.replace("{task}", task) for s in variant.priors}
+            base = {parse_spec(s).kind: s for s in suite.defaults}
+            # Baselines keep their own priors: a `--prior` override must not turn DrQ-v2 into FAC.
+            priors = tuple(({**base, **user, **own} if variant.method == "fac" else own).values())
+            for seed in range(1, (seeds or sc.seeds) + 1):
+                cfg = make_config(task, obs=obs or sc.obs, method=variant.method, priors=priors,
+                                  alpha=variant.alpha, beta=variant.beta, seed=seed,
+                                  frames=frames or sc.frames, eval_every_frames=sc.eval_every,
+                                  checkpoint_every_frames=sc.eval_every, eval_episodes=sc.eval_episodes,
+                                  **sc.train)  # fmt: skip
+                runs.append(RunSpec(suite.name, task, variant.name, seed, cfg))
+    return runs

@@ -1,0 +1,403 @@
+"""Prior quality meters: how good is a prior on its own, before any RL uses it?
+
+The seed paper shows its priors' standalone success as horizontal lines (Fig. 2) and finds that
+a result means little without them (FACTS.md). This module measures each kind of prior alone,
+calling it exactly as the trainer does: built with `build_prior(spec, task, seed)`,
+`prior.begin_episode(env, episode_seed)` before every `env.reset(episode_seed)`, batched
+observation dicts with "state" and "success" always and "frame" only when the spec needs it
+(frames are rendered only then).
+
+Episodes are seeded by `train.episode_seed(seed, QUALITY_SPLIT, i)`: a split of their own (0 is
+training, 1 evaluation), so every layout is reproducible and none is shared with a run's own
+episodes. Episodes run the trainer's way: action repeat 2, the task's horizon, random layouts.
+
+policy  Executed alone for N episodes. `success_rate`: fraction of episodes that succeed at any
+        step; `first_success_step`: mean agent step of the first success over the successful
+        episodes. On the states the prior visits, the scripted expert's action is computed too:
+        `action_l2` is the mean per-step L2 distance between the two (clipped) actions,
+        `action_abs` the mean per-dimension absolute difference.
+value   Evaluated along scripted-expert episodes, each cut at its first success (the
+        goal-reaching frame, included). `value_spearman`: Spearman rank correlation between the
+        value and progress t/T, averaged over the successful episodes (a value constant along
+        an episode counts 0: it ranks nothing); `value_goal_above_start`: fraction of them with
+        V(goal-reaching frame) > V(start frame); `value_start` / `value_goal`: mean values there;
+        `value_episodes`: how many successful expert episodes were used.
+success Compared with the environment's per-step ground truth on every observation (resets
+        included) of N scripted-expert and N uniform-random-action episodes. Per source
+        (`expert_`, `random_`) and pooled (no prefix): `frames`, `positives`, `negatives`,
+        `false_pos`, `false_neg`, `fp_rate` = false_pos / negatives, `fn_rate` =
+        false_neg / positives (NaN when the denominator is 0; random actions rarely succeed).
+
+`evaluate_prior(spec, task)` gives one flat row; `quality_table(specs, tasks)` a DataFrame, and with
+`csv=PATH` it resumes: rows already in the file (same spec, task, episodes, seed) are not redone.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.stats import spearmanr
+
+from priorzoo.errors import UsageError
+from priorzoo.priors.base import Prior
+from priorzoo.priors.registry import build_prior, needs_of, validate
+from priorzoo.priors.spec import PriorSpec, parse_spec
+from priorzoo.tasks import Task, get_task
+
+QUALITY_SPLIT = 2  # episode_seed split of the quality meters (0 = train, 1 = eval)
+KEY = ["spec", "task", "episodes", "seed"]  # what identifies a row (resuming skips it)
+BASE_COLUMNS = ["kind", *KEY]
+POLICY_COLUMNS = ["success_rate", "first_success_step", "action_l2", "action_abs", "steps"]
+VALUE_COLUMNS = ["value_spearman", "value_goal_above_start", "value_start", "value_goal", "value_episodes"]
+_COUNTS = ["frames", "positives", "negatives", "false_pos", "false_neg"]
+SUCCESS_COLUMNS = [
+    f"{src}{name}" for src in ("", "expert_", "random_") for name in ("fp_rate", "fn_rate", *_COUNTS)
+]
+COLUMNS = BASE_COLUMNS + POLICY_COLUMNS + VALUE_COLUMNS + SUCCESS_COLUMNS + ["wall_s"]
+INT_COLUMNS = {"episodes", "seed", "steps", "value_episodes", *(c for c in SUCCESS_COLUMNS if "rate" not in c)}
+KIND_COLUMNS = {"policy": POLICY_COLUMNS, "value": VALUE_COLUMNS, "success": SUCCESS_COLUMNS}
+
+
+@dataclass
+class Episode:
+    """One rollout: T+1 observations (reset included) and the T actions taken."""
+
+    obs: dict[str, np.ndarray]  # "state" (T+1, 39), "success" (T+1,), "frame" (T+1, 3, H, W) if rendered
+    actions: np.ndarray  # (T, 4) float32, as executed (clipped)
+
+    @property
+    def success(self) -> np.ndarray:
+        return self.obs["success"]
+
+    def first_success(self) -> int | None:
+        hits = np.flatnonzero(self.success > 0.5)
+        return int(hits[0]) if len(hits) else None
+
+    def head(self, n: int) -> dict[str, np.ndarray]:
+        return {k: v[:n] for k, v in self.obs.items()}
+
+
+# ---- public API ----------------------------------------------------------------------------
+def evaluate_prior(
+    spec: str | PriorSpec,
+    task: str | Task,
+    episodes: int = 20,
+    seed: int = 0,
+    *,
+    envs: EnvCache | None = None,
+    progress: bool = True,
+) -> dict:
+    """Measure one prior alone on one task; a flat dict: kind, spec, task, episodes, seed, the
+    kind's metric columns (see the module docstring) and wall_s.
+
+    Raises UsageError for a bad spec or task, `KIND=none`, or episodes < 1. `envs` lets callers
+    evaluating several specs reuse one env per task (`quality_table` does); without it the
+    function builds its own and closes it.
+    """
+    spec = parse_spec(spec) if isinstance(spec, str) else spec
+    task = get_task(task) if isinstance(task, str) else task
+    validate(spec)
+    if spec.name == "none":
+        raise UsageError(f"'{spec}' is switched off: nothing to evaluate")
+    if episodes < 1:
+        raise UsageError(f"--episodes must be at least 1 (got {episodes})")
+    own = envs is None
+    envs = envs or EnvCache(seed)
+    try:
+        start = time.perf_counter()
+        frames = "frame" in needs_of(spec)
+        env = envs.get(task, render=frames)
+        prior = build_prior(spec, task, seed)
+        label = f"{spec} on {task.name}"
+        meter = {"policy": _policy_metrics, "value": _value_metrics, "success": _success_metrics}[spec.kind]
+        metrics = meter(prior, env, task, episodes, seed, frames, _Progress(label, progress))
+        row = {"kind": spec.kind, "spec": str(spec), "task": task.name, "episodes": episodes, "seed": seed,
+               **metrics, "wall_s": round(time.perf_counter() - start, 2)}  # fmt: skip
+        if progress:
+            print(f"[quality] {label}: {_summary(row)}  ({row['wall_s']:.1f} s)", file=sys.stderr, flush=True)
+        return row
+    finally:
+        if own:
+            envs.close()
+
+
+def quality_table(
+    specs: Iterable[str],
+    tasks: Iterable[str],
+    episodes: int = 20,
+    seed: int = 0,
+    *,
+    csv: str | Path | None = None,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """Every spec on every task (tasks outer, so each task's env is built once), as a DataFrame
+    with COLUMNS. With `csv`, rows already there are reused and each new row is saved as soon as
+    it is measured, so an interrupted table resumes where it stopped."""
+    specs = [str(parse_spec(s)) for s in specs]  # normalised, and all checked before any work
+    for s in specs:
+        validate(parse_spec(s))
+    tasks = [get_task(t).name for t in tasks]
+    done = load_rows(csv) if csv is not None and Path(csv).exists() else pd.DataFrame(columns=COLUMNS)
+    have = {tuple(str(r[k]) for k in KEY): r for r in done.to_dict("records")}
+    rows = []
+    with EnvCache(seed) as envs:
+        for task in tasks:
+            for spec in specs:
+                key = (spec, task, str(episodes), str(seed))
+                if key in have:
+                    rows.append(have[key])
+                    continue
+                row = evaluate_prior(spec, task, episodes, seed, envs=envs, progress=progress)
+                rows.append(row)
+                if csv is not None:
+                    save_rows(csv, [row])
+            envs.release(task)
+    return _frame(rows)
+
+
+def load_rows(path: str | Path) -> pd.DataFrame:
+    return _frame(pd.read_csv(path).to_dict("records"))
+
+
+def save_rows(path: str | Path, rows: Sequence[dict]) -> pd.DataFrame:
+    """Merge rows into a CSV (a row with the same spec, task, episodes and seed is replaced),
+    written atomically; returns the whole table."""
+    path = Path(path)
+    old = load_rows(path).to_dict("records") if path.exists() else []
+    new_keys = {tuple(str(r[k]) for k in KEY) for r in rows}
+    kept = [r for r in old if tuple(str(r[k]) for k in KEY) not in new_keys]
+    table = _frame(kept + list(rows))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    table.to_csv(tmp, index=False)
+    os.replace(tmp, path)
+    return table
+
+
+def markdown(table: pd.DataFrame, floatfmt: str = ".3g") -> str:
+    """One Markdown table per kind, with that kind's columns only."""
+    parts = []
+    for kind in ("policy", "value", "success"):
+        sub = table[table.kind == kind]
+        if len(sub):
+            cols = ["spec", "task", "episodes", *KIND_COLUMNS[kind]]
+            if kind == "success":  # the full counts stay in the CSV
+                cols = ["spec", "task", "episodes", "fp_rate", "fn_rate", "positives", "negatives",
+                        "expert_fp_rate", "expert_fn_rate", "expert_positives", "expert_negatives",
+                        "random_fp_rate", "random_fn_rate", "random_positives", "random_negatives"]  # fmt: skip
+            sub = sub[cols].copy()
+            for col in cols:
+                if col in INT_COLUMNS:
+                    sub[col] = sub[col].astype("Int64")
+            parts.append(f"### {kind} priors\n\n" + sub.to_markdown(index=False, floatfmt=floatfmt))
+    return "\n\n".join(parts) + "\n"
+
+
+# ---- environments --------------------------------------------------------------------------
+class EnvCache:
+    """One env per task, reused across specs. A rendering env is built only for specs that read
+    frames, and at most one exists at a time (several GL contexts in one process can draw into
+    each other, FACTS.md): asking for another task's rendering env closes the previous one. A
+    process that already holds its rendering env lends it with `borrowed`."""
+
+    def __init__(self, seed: int, borrowed: Sequence = ()) -> None:
+        """`borrowed`: envs built elsewhere (e.g. a process's one rendering env), used for their
+        task and rendering mode and never closed here. They should be built with this seed."""
+        self.seed = seed
+        self._state: dict[str, object] = {}
+        self._render: tuple[str, object] | None = None
+        self._borrowed = {(env.task.name, env.renders): env for env in borrowed}
+
+    def get(self, task: Task, render: bool):
+        from priorzoo.envs import MetaWorldEnv
+
+        if (task.name, render) in self._borrowed:
+            return self._borrowed[(task.name, render)]
+        if render:
+            if self._render is None or self._render[0] != task.name:
+                self._close_render()
+                self._render = (task.name, MetaWorldEnv(task, self.seed, render=True, layout="random"))
+            return self._render[1]
+        if task.name not in self._state:
+            self._state[task.name] = MetaWorldEnv(task, self.seed, render=False, layout="random")
+        return self._state[task.name]
+
+    def release(self, task: str) -> None:
+        env = self._state.pop(task, None)
+        if env is not None:
+            env.close()
+        if self._render is not None and self._render[0] == task:
+            self._close_render()
+
+    def _close_render(self) -> None:
+        if self._render is not None:
+            self._render[1].close()
+            self._render = None
+
+    def close(self) -> None:
+        for name in list(self._state):
+            self.release(name)
+        self._close_render()
+
+    def __enter__(self) -> EnvCache:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# ---- rollouts ------------------------------------------------------------------------------
+def quality_seed(seed: int, index: int) -> int:
+    from priorzoo.train import episode_seed
+
+    return episode_seed(seed, QUALITY_SPLIT, index)
+
+
+def prior_obs(state: np.ndarray, success: float, frame: np.ndarray | None) -> dict[str, np.ndarray]:
+    """A batch of one observation, as the trainer builds it."""
+    obs = {"state": state[None], "success": np.array([success], np.float32)}
+    if frame is not None:
+        obs["frame"] = frame[None]
+    return obs
+
+
+def rollout(env, ep_seed: int, act: Callable[[dict], np.ndarray], priors: Sequence[Prior], frames: bool) -> Episode:
+    """One episode: every prior's `begin_episode` first, then `reset(ep_seed)`, then `act` on
+    each observation batch until the horizon. Frames are kept only when `frames` is set."""
+    for p in priors:
+        p.begin_episode(env, ep_seed)
+    s = env.reset(ep_seed)
+    states, successes, images, actions = [s.state], [s.success], [s.frame], []
+    while not s.last:
+        a = np.clip(np.asarray(act(prior_obs(s.state, s.success, s.frame if frames else None)), np.float32)
+                    .reshape(-1), -1.0, 1.0)  # fmt: skip
+        actions.append(a)
+        s = env.step(a)
+        states.append(s.state)
+        successes.append(s.success)
+        images.append(s.frame)
+    obs = {"state": np.stack(states).astype(np.float32), "success": np.asarray(successes, np.float32)}
+    if frames:
+        if images[0] is None:
+            raise UsageError("this prior reads frames but the env was built without rendering")
+        obs["frame"] = np.stack(images)
+    return Episode(obs, np.stack(actions))
+
+
+def _expert(task: Task, seed: int) -> Prior:
+    return build_prior("policy=expert", task, seed)
+
+
+# ---- the three meters --------------------------------------------------------------------
+def _policy_metrics(prior, env, task, episodes, seed, frames, progress) -> dict:
+    expert = _expert(task, seed)
+    wins, first, l2, absdiff = [], [], [], []
+    for i in range(episodes):
+        ep = rollout(env, quality_seed(seed, i), lambda o: prior(o)[0], [prior], frames)
+        hit = ep.first_success()
+        wins.append(hit is not None)
+        if hit is not None:
+            first.append(hit)
+        ref = np.clip(expert({"state": ep.obs["state"][:-1], "success": ep.success[:-1]}), -1.0, 1.0)
+        diff = ep.actions - ref
+        l2.append(np.linalg.norm(diff, axis=1))
+        absdiff.append(np.abs(diff))
+        progress(i + 1, episodes)
+    return {"success_rate": float(np.mean(wins)), "first_success_step": _mean(first),
+            "action_l2": float(np.concatenate(l2).mean()), "action_abs": float(np.concatenate(absdiff).mean()),
+            "steps": int(sum(len(x) for x in l2))}  # fmt: skip
+
+
+def _value_metrics(prior, env, task, episodes, seed, frames, progress) -> dict:
+    expert = _expert(task, seed)
+    rhos, above, start, goal = [], [], [], []
+    for i in range(episodes):
+        ep = rollout(env, quality_seed(seed, i), lambda o: expert(o)[0], [prior, expert], frames)
+        hit = ep.first_success()
+        if hit is not None and hit >= 2:  # a ranking needs 3 points
+            values = np.asarray(prior(ep.head(hit + 1)), np.float64).reshape(-1)
+            rhos.append(_spearman(values, np.arange(hit + 1) / hit))
+            above.append(values[-1] > values[0])
+            start.append(values[0])
+            goal.append(values[-1])
+        progress(i + 1, episodes)
+    return {"value_spearman": _mean(rhos), "value_goal_above_start": _mean(above),
+            "value_start": _mean(start), "value_goal": _mean(goal), "value_episodes": len(rhos)}  # fmt: skip
+
+
+def _success_metrics(prior, env, task, episodes, seed, frames, progress) -> dict:
+    expert = _expert(task, seed)
+    counts = {src: dict.fromkeys(_COUNTS, 0) for src in ("expert", "random")}
+    for src in ("expert", "random"):
+        for i in range(episodes):
+            if src == "expert":
+                act = lambda o: expert(o)[0]  # noqa: E731
+            else:
+                rng = np.random.default_rng([seed, QUALITY_SPLIT, i, 1])
+                act = lambda o, rng=rng: rng.uniform(-1.0, 1.0, 4)  # noqa: E731
+            ep = rollout(env, quality_seed(seed, i), act, [prior, expert], frames)
+            pred = np.asarray(prior(ep.obs)).reshape(-1) > 0.5
+            truth = ep.success > 0.5
+            c = counts[src]
+            c["frames"] += len(truth)
+            c["positives"] += int(truth.sum())
+            c["negatives"] += int((~truth).sum())
+            c["false_pos"] += int((pred & ~truth).sum())
+            c["false_neg"] += int((~pred & truth).sum())
+            progress(i + 1 + (episodes if src == "random" else 0), 2 * episodes)
+    pooled = {k: counts["expert"][k] + counts["random"][k] for k in _COUNTS}
+    out = {}
+    for prefix, c in (("", pooled), ("expert_", counts["expert"]), ("random_", counts["random"])):
+        out[f"{prefix}fp_rate"] = _ratio(c["false_pos"], c["negatives"])
+        out[f"{prefix}fn_rate"] = _ratio(c["false_neg"], c["positives"])
+        out.update({f"{prefix}{k}": c[k] for k in _COUNTS})
+    return out
+
+
+# ---- helpers -------------------------------------------------------------------------------
+def _spearman(values: np.ndarray, progress: np.ndarray) -> float:
+    if np.ptp(values) == 0 or not np.all(np.isfinite(values)):
+        return 0.0 if np.all(np.isfinite(values)) else float("nan")
+    return float(spearmanr(values, progress).statistic)
+
+
+def _mean(xs) -> float:
+    return float(np.mean(xs)) if len(xs) else float("nan")
+
+
+def _ratio(a: int, b: int) -> float:
+    return a / b if b else float("nan")
+
+
+def _frame(rows: Sequence[dict]) -> pd.DataFrame:
+    table = pd.DataFrame(list(rows), columns=COLUMNS)
+    for col in ("episodes", "seed"):
+        table[col] = table[col].astype(int)
+    return table
+
+
+def _summary(row: dict) -> str:
+    if row["kind"] == "policy":
+        return f"success {row['success_rate']:.2f}  L2 to expert {row['action_l2']:.3f}"
+    if row["kind"] == "value":
+        return f"spearman {row['value_spearman']:.3f}  goal > start {row['value_goal_above_start']:.2f}"
+    return f"FP {row['fp_rate']:.3f}  FN {row['fn_rate']:.3f}  ({row['positives']} pos, {row['negatives']} neg)"
+
+
+class _Progress:
+    """An episode counter on stderr, overwritten in place on a terminal, silent otherwise."""
+
+    def __init__(self, label: str, enabled: bool) -> None:
+        self.label, self.enabled = label, enabled and sys.stderr.isatty()
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.enabled:
+            end = "\r" if done < total else "\r\033[K"
+            print(f"[quality] {self.label}: episode {done}/{total}", end=end, file=sys.stderr, flush=True)

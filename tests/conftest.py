@@ -1,0 +1,109 @@
+"""Shared fixtures: one torch thread per process, tiny configs, a subprocess runner for the CLI,
+one rendering env per test session (several GL contexts in one process can draw into each other,
+FACTS.md), and a tiny trained run directory reused by several tests."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+ROOT = Path(__file__).resolve().parents[1]
+TESTS = Path(__file__).resolve().parent
+
+# The tiny state config of the brief; `make_config` routes hidden_dim to AgentConfig.
+TINY = dict(frames=1500, num_seed_frames=500, eval_every_frames=500, checkpoint_every_frames=500,
+            eval_episodes=2, batch_size=32, hidden_dim=32, replay_capacity=100_000)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_thread():
+    torch.set_num_threads(1)
+    yield
+
+
+def tiny_config(task: str = "drawer-close", **overrides):
+    from priorzoo.config import make_config
+
+    priors = overrides.pop("priors", ())
+    return make_config(task, obs="state", priors=priors, **{**TINY, **overrides})
+
+
+def subprocess_env() -> dict:
+    env = dict(os.environ)
+    env.setdefault("MUJOCO_GL", "egl")
+    env["PYTHONWARNINGS"] = "ignore"
+    env["OMP_NUM_THREADS"] = "1"
+    return env
+
+
+def run_cli(*args: str, timeout: float = 120, tiny: bool = False, env: dict | None = None
+            ) -> subprocess.CompletedProcess:
+    """`python -m priorzoo.cli ARGS` (or the tiny-hyperparameter wrapper around the same CLI)."""
+    cmd = [sys.executable, str(TESTS / "_tiny_cli.py")] if tiny else [sys.executable, "-m", "priorzoo.cli"]
+    return subprocess.run(cmd + list(args), cwd=ROOT, env={**subprocess_env(), **(env or {})},
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def popen_cli(*args: str, tiny: bool = True) -> subprocess.Popen:
+    cmd = [sys.executable, str(TESTS / "_tiny_cli.py")] if tiny else [sys.executable, "-m", "priorzoo.cli"]
+    return subprocess.Popen(cmd + list(args), cwd=ROOT, env=subprocess_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+@pytest.fixture(scope="session")
+def task():
+    from priorzoo.tasks import get_task
+
+    return get_task("drawer-close")
+
+
+@pytest.fixture(scope="session")
+def states(task):
+    """A batch of real drawer-close states along random-action episodes (several layouts)."""
+    from priorzoo.envs import MetaWorldEnv
+
+    env = MetaWorldEnv(task, seed=0)
+    rng = np.random.default_rng(0)
+    out = []
+    for ep in range(4):
+        s = env.reset(ep)
+        out.append(s.state)
+        for _ in range(15):
+            s = env.step(rng.uniform(-1, 1, 4))
+            out.append(s.state)
+    env.close()
+    return np.stack(out)  # (64, 39)
+
+
+@pytest.fixture(scope="session")
+def render_env(task):
+    """The one rendering env of the test process."""
+    from priorzoo.envs import MetaWorldEnv
+
+    env = MetaWorldEnv(task, seed=0, render=True)
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """A finished tiny state FAC run on drawer-close (config, rows, run dir)."""
+    from priorzoo.train import train
+
+    out = tmp_path_factory.mktemp("tiny") / "run"
+    cfg = tiny_config()
+    rows = train(cfg, out, progress=False)
+    return cfg, rows, out
+
+
+def pytest_configure(config):
+    # Meta-World's scripted policies warn on every construction; not ours to fix
+    config.addinivalue_line("filterwarnings", "ignore:Constant\\(s\\) may be too high:UserWarning")

@@ -1,0 +1,209 @@
+"""DrQ-v2 / FAC agent: the policy-prior term, state round trips, pixel updates, augmentation."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from priorzoo.agent.drqv2 import AgentConfig, DrQV2Agent, RandomShift, sample_action
+
+PRIOR = torch.tensor([0.6, -0.6, 0.3, -0.9])
+
+
+def state_agent(seed=0, **kw) -> DrQV2Agent:
+    torch.manual_seed(seed)
+    cfg = AgentConfig(obs="state", hidden_dim=32, feature_dim=16, device="cpu", **kw)
+    return DrQV2Agent(cfg, (39,), 4)
+
+
+def state_batch(n=64, seed=0, prior=PRIOR) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "obs": torch.randn(n, 39, generator=g),
+        "action": torch.rand(n, 4, generator=g) * 2 - 1,
+        "reward": torch.randn(n, 1, generator=g),
+        "discount": torch.full((n, 1), 0.99**3),
+        "next_obs": torch.randn(n, 39, generator=g),
+        "prior_action": prior.expand(n, 4).clone(),
+    }
+
+
+def mean_gap(agent, obs, prior=PRIOR) -> float:
+    with torch.no_grad():
+        return ((agent.actor(agent.encode(obs)) - prior) ** 2).sum(-1).mean().item()
+
+
+def actor_params(agent):
+    return [p.detach().clone() for p in agent.actor.parameters()]
+
+
+def test_beta_pulls_actor_toward_prior():
+    agent = state_agent(lr=1e-3, beta=1.0, std_init=0.1, std_final=0.1)
+    batch = state_batch()
+    before = mean_gap(agent, batch["obs"])
+    for _ in range(150):
+        m = agent.update_actor(batch["obs"], batch["prior_action"], step=0)
+    after = mean_gap(agent, batch["obs"])
+    assert after < 0.2 * before, (before, after)
+    assert np.isfinite(m["actor_loss"]) and m["prior_gap"] >= 0
+    # and the same holds on observations it was not trained on
+    fresh = state_batch(seed=1)["obs"]
+    assert mean_gap(agent, fresh) < 0.5 * mean_gap(state_agent(), fresh)
+
+
+def test_beta_zero_ignores_prior():
+    a, b = state_agent(beta=0.0), state_agent(beta=0.0)
+    batch = state_batch()
+    torch.manual_seed(5)
+    ma = a.update_actor(batch["obs"], batch["prior_action"], step=0)
+    torch.manual_seed(5)
+    mb = b.update_actor(batch["obs"], -batch["prior_action"], step=0)
+    for pa, pb in zip(a.actor.parameters(), b.actor.parameters()):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0)
+    assert ma["actor_loss"] == mb["actor_loss"]
+    assert ma["prior_gap"] != mb["prior_gap"]  # still measured, just not optimized
+    # control: with beta > 0 the prior does change the update
+    c, d = state_agent(beta=1.0), state_agent(beta=1.0)
+    torch.manual_seed(5)
+    c.update_actor(batch["obs"], batch["prior_action"], step=0)
+    torch.manual_seed(5)
+    d.update_actor(batch["obs"], -batch["prior_action"], step=0)
+    assert any(not torch.equal(pc, pd) for pc, pd in zip(c.actor.parameters(), d.actor.parameters()))
+
+
+def test_beta_zero_full_update_ignores_prior():
+    a, b = state_agent(beta=0.0), state_agent(beta=0.0)
+    batch = state_batch()
+    other = {**batch, "prior_action": torch.zeros_like(batch["prior_action"])}
+    torch.manual_seed(3)
+    a.update(batch, step=100)
+    torch.manual_seed(3)
+    b.update(other, step=100)
+    for name in ("actor", "critic", "critic_target"):
+        for pa, pb in zip(getattr(a, name).parameters(), getattr(b, name).parameters()):
+            assert torch.equal(pa, pb), name
+
+
+def test_update_moves_only_what_it_should():
+    agent = state_agent()
+    batch = state_batch()
+    crit, targ, act = (copy.deepcopy(m.state_dict()) for m in (agent.critic, agent.critic_target, agent.actor))
+    m = agent.update(batch, step=10)
+    assert set(m) >= {"critic_loss", "q", "target_q", "actor_loss", "prior_gap"}
+    assert all(np.isfinite(v) for v in m.values())
+    for module, old in ((agent.critic, crit), (agent.actor, act), (agent.critic_target, targ)):
+        new = module.state_dict()
+        assert any(not torch.equal(new[k], old[k]) for k in old)
+    # the target moved by tau = 0.01 of the way toward the (new) critic
+    new_crit, new_targ = agent.critic.state_dict(), agent.critic_target.state_dict()
+    for k in new_targ:
+        if new_targ[k].dtype.is_floating_point:
+            torch.testing.assert_close(new_targ[k], targ[k] + 0.01 * (new_crit[k] - targ[k]))
+
+
+def test_state_dict_round_trip():
+    a = state_agent(seed=0)
+    for i in range(3):
+        a.update(state_batch(seed=i), step=i)
+    b = state_agent(seed=1)
+    obs = np.random.default_rng(0).normal(size=39).astype(np.float32)
+    assert not np.array_equal(a.act(obs, 0, eval_mode=True), b.act(obs, 0, eval_mode=True))
+    b.load_state_dict(copy.deepcopy(a.state_dict()))
+    np.testing.assert_array_equal(a.act(obs, 0, eval_mode=True), b.act(obs, 0, eval_mode=True))
+    for step in (0, 5000):  # exploration (uniform) and scheduled noise: same torch RNG -> same action
+        torch.manual_seed(9)
+        xa = a.act(obs, step, eval_mode=False)
+        torch.manual_seed(9)
+        np.testing.assert_array_equal(xa, b.act(obs, step, eval_mode=False))
+    # optimizer state came along: the next update is identical too
+    torch.manual_seed(4)
+    ma = a.update(state_batch(seed=7), step=3)
+    torch.manual_seed(4)
+    mb = b.update(state_batch(seed=7), step=3)
+    assert ma == mb
+    for pa, pb in zip(a.critic.parameters(), b.critic.parameters()):
+        assert torch.equal(pa, pb)
+
+
+def test_state_dict_mismatch_raises():
+    a = state_agent()
+    state = a.state_dict()
+    del state["critic_opt"]
+    with pytest.raises(ValueError, match="critic_opt"):
+        a.load_state_dict(state)
+
+
+def test_act_ranges_and_schedule():
+    agent = state_agent(num_expl_steps=100, std_init=1.0, std_final=0.1, std_steps=1000)
+    obs = np.zeros(39, np.float32)
+    assert agent.std(0) == pytest.approx(1.0) and agent.std(500) == pytest.approx(0.55)
+    assert agent.std(1000) == pytest.approx(0.1) and agent.std(10**6) == pytest.approx(0.1)
+    explore = np.stack([agent.act(obs, 0, eval_mode=False) for _ in range(300)])
+    assert explore.shape == (300, 4) and np.all(np.abs(explore) <= 1)
+    assert abs(explore.mean()) < 0.1 and explore.std() > 0.5  # uniform on [-1, 1]
+    mu = agent.act(obs, 0, eval_mode=True)
+    np.testing.assert_array_equal(mu, agent.act(obs, 0, eval_mode=True))
+    noisy = np.stack([agent.act(obs, 10**6, eval_mode=False) for _ in range(300)])
+    assert np.all(np.abs(noisy) < 1)
+    assert abs(noisy.std(0).mean() - 0.1) < 0.03
+    np.testing.assert_allclose(noisy.mean(0), mu, atol=0.03)
+
+
+def test_sample_action_clip_and_range():
+    torch.manual_seed(0)
+    mu = torch.zeros(5000, 4, requires_grad=True)
+    a = sample_action(mu, std=1.0, clip=0.3)
+    assert a.abs().max() <= 0.3 + 1e-6
+    a.sum().backward()
+    assert torch.equal(mu.grad, torch.ones_like(mu))  # straight through
+    b = sample_action(torch.full((100, 4), 0.99), std=1.0, clip=None)
+    assert b.max() < 1 and b.min() > -1
+
+
+@pytest.mark.parametrize("bf16", [False, True])
+def test_pixel_agent_update(bf16):
+    torch.manual_seed(0)
+    size = 36
+    cfg = AgentConfig(obs="pixels", hidden_dim=32, feature_dim=16, device="cpu", bf16=bf16)
+    agent = DrQV2Agent(cfg, (9, size, size), 4)
+    assert agent.encoder.repr_dim == 32 * ((size - 3) // 2 + 1 - 6) ** 2
+    n = 8
+    g = torch.Generator().manual_seed(0)
+    batch = {
+        "obs": torch.randint(0, 256, (n, 9, size, size), dtype=torch.uint8, generator=g),
+        "next_obs": torch.randint(0, 256, (n, 9, size, size), dtype=torch.uint8, generator=g),
+        "action": torch.rand(n, 4, generator=g) * 2 - 1,
+        "reward": torch.randn(n, 1, generator=g),
+        "discount": torch.full((n, 1), 0.97),
+        "prior_action": torch.zeros(n, 4),
+    }
+    enc = copy.deepcopy(agent.encoder.state_dict())
+    m = agent.update(batch, step=0)
+    assert all(np.isfinite(v) for v in m.values()), m
+    assert any(not torch.equal(agent.encoder.state_dict()[k], enc[k]) for k in enc), "encoder learns via critic"
+    assert "encoder_opt" in agent.state_dict()
+    a = agent.act(batch["obs"][0].numpy(), 0, eval_mode=True)
+    assert a.shape == (4,) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1)
+    v = agent.value(batch["obs"])
+    assert v.shape == (n,) and torch.isfinite(v).all()
+
+
+def test_random_shift_is_integer_translation():
+    torch.manual_seed(0)
+    pad, n, h = 4, 6, 20
+    x = torch.randint(0, 256, (n, 9, h, h)).float()
+    out = RandomShift(pad)(x)
+    assert out.shape == x.shape and out.dtype == x.dtype
+    padded = torch.nn.functional.pad(x, (pad,) * 4, mode="replicate")
+    shifts = []
+    for i in range(n):
+        found = [(dy, dx) for dy in range(2 * pad + 1) for dx in range(2 * pad + 1)
+                 if torch.allclose(out[i], padded[i, :, dy:dy + h, dx:dx + h], atol=1e-3)]
+        assert found, f"image {i} is not a crop of the padded image"
+        shifts.append(found[0])
+    assert len(set(shifts)) > 1, "shifts should be random per image"
+    # pad 0 is the identity
+    torch.testing.assert_close(RandomShift(0)(x), x, atol=1e-3, rtol=0)

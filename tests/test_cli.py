@@ -1,0 +1,119 @@
+"""The command line through a real subprocess: user mistakes are one line on stderr, exit code 2."""
+
+from __future__ import annotations
+
+import pytest
+
+from conftest import run_cli
+from priorzoo.priors import list_priors
+from priorzoo.tasks import PAPER_TASKS
+
+
+def assert_usage_error(res, *words: str) -> str:
+    assert res.returncode == 2, (res.returncode, res.stderr[-2000:])
+    assert "Traceback" not in res.stderr, res.stderr[-2000:]
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, res.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+def test_unknown_task():
+    res = run_cli("train", "--task", "drawer-opn", "--obs", "state")
+    line = assert_usage_error(res, "drawer-opn", "did you mean")
+    assert "drawer-open" in line
+
+
+def test_frames_zero(tmp_path):
+    res = run_cli("train", "--task", "drawer-close", "--obs", "state", "--frames", "0", "--out", str(tmp_path / "r"))
+    assert_usage_error(res, "--frames", "0")
+    assert not (tmp_path / "r").exists()
+
+
+def test_unwritable_out(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    out = blocker / "run"
+    res = run_cli("train", "--task", "drawer-close", "--obs", "state", "--frames", "500",
+                  "--eval-episodes", "1", "--out", str(out))
+    assert_usage_error(res, str(out))
+
+
+@pytest.mark.parametrize("spec,words", [
+    ("policy=discretized-150", ("150", "out of range")),
+    ("polcy=expert", ("polcy", "did you mean 'policy'")),
+    ("value=oracle", ("checkpoint",)),
+])
+def test_bad_prior(tmp_path, spec, words):
+    res = run_cli("train", "--task", "drawer-close", "--obs", "state", "--prior", spec, "--out", str(tmp_path / "r"))
+    assert_usage_error(res, *words)
+
+
+def test_prior_kind_twice(tmp_path):
+    res = run_cli("train", "--task", "drawer-close", "--obs", "state", "--prior", "policy=expert",
+                  "--prior", "policy=none", "--out", str(tmp_path / "r"))
+    assert_usage_error(res, "twice")
+
+
+def test_priors_list():
+    res = run_cli("priors", "list")
+    assert res.returncode == 0, res.stderr
+    rows = [line.split() for line in res.stdout.splitlines()[1:] if line.strip()]
+    listed = {(r[0], r[1]) for r in rows}
+    for p in list_priors():
+        sig = p.signature() + (":POLICY" if p.wraps else "") + ("@PATH" if p.checkpoint else "")
+        assert (p.kind, sig) in listed, (p.kind, sig, res.stdout)
+    for kind in ("policy", "value", "success"):
+        assert (kind, "none") in listed
+    assert len(rows) == len(list_priors()) + 3
+
+
+def test_priors_show():
+    res = run_cli("priors", "show", "policy=discretized-50")
+    assert res.returncode == 0, res.stderr
+    assert "noise" in res.stdout and "50%" in res.stdout and "policy=expert" in res.stdout
+    assert_usage_error(run_cli("priors", "show", "policy=discretized-x"), "'x'", "not a number")
+
+
+def test_make_config_mistakes():
+    """The same checks the CLI relies on, in-process (cheaper than one subprocess each)."""
+    from priorzoo.config import make_config
+    from priorzoo.errors import UsageError
+
+    with pytest.raises(UsageError, match="did you mean 'pixels'"):
+        make_config("drawer-close", obs="pixel")
+    with pytest.raises(UsageError, match="did you mean 'drqv2'"):
+        make_config("drawer-close", method="drqv2x")
+    for name in ("frames", "eval_every_frames", "eval_episodes", "batch_size"):
+        with pytest.raises(UsageError, match="must be positive"):
+            make_config("drawer-close", obs="state", **{name: 0})
+    cfg = make_config("drawer-close", obs="state", priors=("policy=none",))
+    assert cfg.agent.beta == 0.0 and cfg.priors["policy"] == "policy=none"
+    cfg = make_config("drawer-close", obs="state", method="drqv2")
+    assert cfg.reward.source == "dense" and cfg.agent.beta == 0.0
+    assert set(cfg.priors.values()) == {"policy=none", "value=none", "success=none"}
+    cfg = make_config("drawer-close", obs="state", alpha=1.0, beta=0.5, hidden_dim=64, batch_size=16)
+    assert (cfg.reward.alpha, cfg.agent.beta, cfg.agent.hidden_dim, cfg.batch_size) == (1.0, 0.5, 64, 16)
+    assert make_config("drawer-close", obs="pixels").agent.hidden_dim == 1024
+
+
+def test_tasks():
+    res = run_cli("tasks")
+    assert res.returncode == 0, res.stderr
+    lines = [line for line in res.stdout.splitlines() if line.strip()]
+    assert len(lines) == 8
+    names = [line.split()[0] for line in lines]
+    assert names == sorted(PAPER_TASKS)
+    for line in lines:
+        name = line.split()[0]
+        horizon, camera = PAPER_TASKS[name]
+        assert f"{name}-v3" in line and f"horizon {horizon}" in line and f"camera {camera}" in line
+
+
+@pytest.mark.parametrize("args", [("train", "--frames", "many"), ("train", "--bogus"), ("nosuchcmd",)])
+def test_click_usage_error_is_not_a_traceback(args):
+    """Mistakes the argument parser catches are user mistakes too: short message, exit code 2."""
+    res = run_cli(*args)
+    assert "Traceback" not in res.stderr, res.stderr[-1500:]
+    assert res.returncode == 2, res.returncode

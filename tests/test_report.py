@@ -1,0 +1,230 @@
+"""The report library on synthetic results with known structure: exact frames-to-threshold, IQM
+and probability of improvement against hand computations, deterministic bootstrap CIs, and a
+report directory with every file (fast: no training, no environments)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from priorzoo.errors import UsageError
+from priorzoo.report import (
+    aggregate_metrics,
+    bootstrap_mean_ci,
+    collect_meta,
+    curve_summary,
+    final_scores,
+    frames_to_threshold,
+    improvement_table,
+    iqm,
+    load_results,
+    probability_of_improvement,
+    probability_of_improvement_ci,
+    stratified_bootstrap_ci,
+    write_report,
+)
+
+FRAMES = [0, 10_000, 20_000, 30_000, 40_000, 50_000]
+# A: 1.0 from 20k on every seed; B: never above 0.5; C: 0.9 on every seed from 30k, never 1.0
+CURVES = {
+    "A": {s: [0.0, 0.5, 1.0, 1.0, 1.0, 1.0] for s in (1, 2, 3)},
+    "B": {1: [0.0, 0.1, 0.3, 0.5, 0.4, 0.5], 2: [0.0, 0.0, 0.2, 0.2, 0.3, 0.4], 3: [0.0, 0.1, 0.1, 0.5, 0.5, 0.3]},
+    "C": {s: [0.0, 0.3, 0.6, 0.9, 0.9, 0.9] for s in (1, 2, 3)},
+}
+B_FINAL_T2 = {1: 0.2, 2: 0.5, 3: 0.1}  # on task t2, B's last point differs from t1
+
+
+def known_results(variants=("A", "B", "C"), tasks=("t1", "t2"), suite="s") -> pd.DataFrame:
+    rows = []
+    for task in tasks:
+        for v in variants:
+            for seed, curve in CURVES[v].items():
+                curve = list(curve)
+                if v == "B" and task == "t2":
+                    curve[-1] = B_FINAL_T2[seed]
+                for f, sr in zip(FRAMES, curve):
+                    rows.append(dict(suite=suite, task=task, variant=v, seed=seed, frame=f, success_rate=sr,
+                                     **{"return": sr * 10}, wall_time=f / 100, obs="state", method="fac",
+                                     policy="discretized", value="goal-distance", success="env",
+                                     run_id=f"{task}-{v}-{seed}", sources='{"policy": "scripted"}'))  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+@pytest.fixture(scope="module")
+def results() -> pd.DataFrame:
+    return known_results()
+
+
+def test_frames_to_threshold_exact(results):
+    ft = frames_to_threshold(results).set_index(["task", "variant"])
+    for task in ("t1", "t2"):
+        assert ft.loc[(task, "A"), "frames_to_1.0"] == 20_000
+        assert ft.loc[(task, "A"), "frames_to_0.9"] == 20_000
+        assert pd.isna(ft.loc[(task, "B"), "frames_to_1.0"]) and pd.isna(ft.loc[(task, "B"), "frames_to_0.9"])
+        # the mean of three 0.9s is 0.9000000000000001 or 0.8999999999999999 in floats: still "reached"
+        assert ft.loc[(task, "C"), "frames_to_0.9"] == 30_000
+        assert pd.isna(ft.loc[(task, "C"), "frames_to_1.0"])
+        assert ft.loc[(task, "A"), "n_seeds"] == 3 and ft.loc[(task, "A"), "last_frame"] == 50_000
+
+
+def test_iqm_hand_computed():
+    assert iqm(np.arange(1, 9)) == pytest.approx(4.5)  # drop 1, 2 and 7, 8: mean(3, 4, 5, 6)
+    assert iqm([0, 0, 0, 1, 1, 1, 1, 10]) == pytest.approx(0.75)  # mean(0, 1, 1, 1)
+    assert iqm([3.0, 1.0, 2.0]) == pytest.approx(2.0)  # int(0.75) = 0 dropped: the mean
+    # stratified bootstrap: the point estimate is the IQM of all runs pooled
+    p, lo, hi = stratified_bootstrap_ci([np.arange(1, 5), np.arange(5, 9)], iqm, n_boot=500, rng=0)
+    assert p == pytest.approx(4.5) and lo <= p <= hi
+
+
+def test_aggregates_known(results):
+    ag = aggregate_metrics(results, n_boot=1000, seed=0).set_index("variant")
+    a = ag.loc["A"]
+    assert (a.iqm, a.iqm_low, a.iqm_high, a["mean"]) == (1.0, 1.0, 1.0, 1.0)
+    assert (a.n_tasks, a.n_runs) == (2, 6)
+    # B's final success: t1 [0.5, 0.4, 0.3], t2 [0.2, 0.5, 0.1] -> sorted 0.1 0.2 0.3 0.4 0.5 0.5,
+    # int(0.25 * 6) = 1 dropped at each end -> mean(0.2, 0.3, 0.4, 0.5) = 0.35; mean = 2.0 / 6
+    b = ag.loc["B"]
+    assert b.iqm == pytest.approx(0.35) and b["mean"] == pytest.approx(2.0 / 6)
+    assert b.iqm_low <= b.iqm <= b.iqm_high and b.mean_low <= b["mean"] <= b.mean_high
+    assert 0 <= b.iqm_low < b.iqm_high <= 1
+    again = aggregate_metrics(results, n_boot=1000, seed=0).set_index("variant")
+    pd.testing.assert_frame_equal(ag, again)
+
+
+def test_probability_of_improvement(results):
+    imp = improvement_table(results, n_boot=500, seed=0).set_index(["x", "y"])
+    assert len(imp) == 6  # every ordered pair of 3 variants
+    ab, ba = imp.loc[("A", "B")], imp.loc[("B", "A")]
+    assert (ab.p, ab.ci_low, ab.ci_high) == (1.0, 1.0, 1.0)
+    assert (ba.p, ba.ci_low, ba.ci_high) == (0.0, 0.0, 0.0)
+    assert imp.loc[("A", "C"), "p"] == 1.0 and imp.loc[("C", "B"), "p"] == 1.0
+    # ties count half: x = [1, 0] vs y = [0] -> (1 + 0.5) / 2; averaged over tasks
+    assert probability_of_improvement({"t": np.array([1.0, 0.0])}, {"t": np.array([0.0])}) == pytest.approx(0.75)
+    assert probability_of_improvement({"t": [1.0], "u": [0.0]}, {"t": [0.0], "u": [1.0]}) == pytest.approx(0.5)
+    p, lo, hi = probability_of_improvement_ci({"t": [0.2, 0.6, 0.9]}, {"t": [0.1, 0.5, 0.7]}, n_boot=500, rng=1)
+    assert p == pytest.approx(6 / 9) and lo <= p <= hi and lo < hi
+
+
+def test_bootstrap_ci_contains_mean_and_is_seeded():
+    x = np.random.default_rng(3).uniform(size=(5, 7))
+    m, lo, hi = bootstrap_mean_ci(x, n_boot=500, rng=7)
+    assert np.allclose(m, x.mean(0)) and np.all(lo <= m) and np.all(m <= hi) and np.all(lo < hi)
+    m2, lo2, hi2 = bootstrap_mean_ci(x, n_boot=500, rng=7)
+    assert np.array_equal(lo, lo2) and np.array_equal(hi, hi2)
+    _, lo3, _ = bootstrap_mean_ci(x, n_boot=500, rng=8)
+    assert not np.array_equal(lo, lo3)
+    m1, lo1, hi1 = bootstrap_mean_ci(x[:1], n_boot=500, rng=7)  # one seed: a zero-width band
+    assert np.array_equal(m1, lo1) and np.array_equal(m1, hi1)
+
+
+def test_curve_summary(results):
+    cs = curve_summary(results, n_boot=500, seed=0)
+    assert len(cs) == 2 * 3 * len(FRAMES)
+    assert (cs.ci_low <= cs["mean"] + 1e-12).all() and (cs["mean"] <= cs.ci_high + 1e-12).all()
+    b1 = cs[(cs.task == "t1") & (cs.variant == "B")]
+    assert np.allclose(b1["mean"], np.mean([CURVES["B"][s] for s in (1, 2, 3)], axis=0))
+    pd.testing.assert_frame_equal(cs, curve_summary(results, n_boot=500, seed=0))
+    # a group's band depends only on its own data and the seed
+    alone = curve_summary(results[results.variant == "B"], n_boot=500, seed=0)
+    pd.testing.assert_frame_equal(alone.reset_index(drop=True), cs[cs.variant == "B"].reset_index(drop=True))
+
+
+def test_unfinished_seed_alignment_and_duplicates():
+    df = known_results(variants=("A",), tasks=("t1",))
+    df = df[~((df.seed == 3) & (df.frame > 30_000))]  # seed 3 still running
+    cs = curve_summary(df, n_boot=200)
+    assert cs.frame.max() == 30_000 and (cs.n_seeds == 3).all()
+    interp = curve_summary(df, n_boot=200, align="interpolate")
+    assert interp.frame.max() == 30_000
+    fin = final_scores(df).set_index("seed")
+    assert fin.loc[3, "frame"] == 30_000 and fin.loc[1, "frame"] == 50_000
+    assert final_scores(df, frame=25_000).frame.max() == 20_000
+    # a table built by concatenation (repeated index labels) and a re-evaluated frame: no double counting
+    dup = pd.concat([df, df.iloc[[0]].assign(success_rate=1.0)])
+    cs2 = curve_summary(dup, n_boot=200)
+    assert len(cs2) == len(cs)
+    first = cs2[(cs2.frame == 0)]["mean"].iloc[0]
+    assert first == pytest.approx(1 / 3)  # the last duplicate wins: seed 1 at frame 0 is now 1.0
+    with pytest.raises(UsageError):
+        curve_summary(df.assign(success_rate=2.0))
+
+
+def test_write_report_files(tmp_path, results):
+    from PIL import Image
+
+    lines = pd.DataFrame({"task": ["t1", "t2"], "name": ["policy prior alone: discretized"] * 2,
+                          "success_rate": [0.45, 0.95]})  # fmt: skip
+    meta = {"command": "priorzoo bench fig3 --scale cpu", "commit": "abc123-dirty", "hardware": "2 CPU cores",
+            "scale": "cpu"}  # fmt: skip
+    readme = write_report(results, tmp_path / "rep", lines, meta, n_boot=300)
+    out = tmp_path / "rep"
+    assert readme == out / "README.md"
+    for name in ("curves.png", "curves.pdf", "frames_to_threshold.md", "frames_to_threshold.csv",
+                 "aggregates.md", "aggregates.csv", "improvement.md", "improvement.csv", "README.md"):  # fmt: skip
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    text = readme.read_text()
+    assert "](curves.png)" in text and "curves.pdf" in text
+    for s in ("priorzoo bench fig3 --scale cpu", "abc123-dirty", "2 CPU cores", "not reached", "20k",
+              "policy prior alone: discretized", "IQM", "P(X > Y)"):  # fmt: skip
+        assert s in text, s
+    ft = pd.read_csv(out / "frames_to_threshold.csv")
+    assert set(ft.loc[ft.variant == "B", "frames_to_1.0"]) == {"not reached"}
+    assert set(ft.loc[ft.variant == "A", "frames_to_1.0"]) == {"20000"}
+    with Image.open(out / "curves.png") as im:
+        w, h = im.size
+    assert 700 <= w <= 4000 and 400 <= h <= 3000 and 1.2 < w / h < 4
+    assert (out / "curves.pdf").read_bytes()[:4] == b"%PDF"
+    # the same inputs give the same tables
+    write_report(results, tmp_path / "rep2", lines, meta, n_boot=300)
+    for name in ("aggregates.csv", "improvement.csv", "frames_to_threshold.csv", "README.md"):
+        assert (out / name).read_text() == (tmp_path / "rep2" / name).read_text(), name
+
+
+def test_write_report_several_suites(tmp_path):
+    df = pd.concat([known_results(("A", "B"), suite="fig2"), known_results(("A", "C"), tasks=("t1",), suite="fig3")])
+    readme = write_report(df, tmp_path, n_boot=200)
+    text = readme.read_text()
+    for s in ("fig2", "fig3"):
+        assert (tmp_path / f"curves-{s}.png").is_file() and f"](curves-{s}.png)" in text
+    assert (tmp_path / "curves.png").is_file()
+    imp = pd.read_csv(tmp_path / "improvement.csv")
+    assert set(zip(imp.suite, imp.x, imp.y)) == {("fig2", "A", "B"), ("fig2", "B", "A"), ("fig3", "A", "C"), ("fig3", "C", "A")}
+
+
+def test_load_results(tmp_path, results):
+    with pytest.raises(UsageError, match="no results file") as e:
+        load_results(tmp_path / "missing.csv")
+    assert "\n" not in str(e.value)
+    with pytest.raises(UsageError, match="no results.csv in directory"):
+        load_results(tmp_path)
+    results.to_csv(tmp_path / "results.csv", index=False)
+    back = load_results(tmp_path)
+    assert len(back) == len(results) and back.frame.dtype == np.int64
+    results.drop(columns=["success_rate", "frame"]).to_csv(tmp_path / "bad.csv", index=False)
+    with pytest.raises(UsageError, match="success_rate") as e:
+        load_results(tmp_path / "bad.csv")
+    assert "frame" in str(e.value) and "\n" not in str(e.value)
+    (tmp_path / "empty.csv").write_text("")
+    with pytest.raises(UsageError, match="empty"):
+        load_results(tmp_path / "empty.csv")
+
+
+def test_cli_main(tmp_path, results, capsys):
+    from priorzoo.report.__main__ import main
+
+    assert main([str(tmp_path / "nope.csv")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: no results file") and "\n" not in err
+    results.to_csv(tmp_path / "results.csv", index=False)
+    assert main([str(tmp_path), "--scale", "cpu"]) == 0
+    text = (tmp_path / "report" / "README.md").read_text()
+    assert "python -m priorzoo.report" in text and "cpu" in text
+
+
+def test_collect_meta():
+    meta = collect_meta("priorzoo bench fig2")
+    assert meta["command"] == "priorzoo bench fig2"
+    assert {"commit", "hardware", "date", "python", "torch"} <= set(meta)
+    assert "CPU" in meta["hardware"] and "GPU" in meta["hardware"]
+    assert meta["commit"].startswith("unknown") or len(meta["commit"].split("-")[0]) == 40
