@@ -5,7 +5,7 @@ setup:
 	bash scripts/setup.sh
 
 demo: setup
-	.venv/bin/priorzoo train --task drawer-open --obs state --frames 30000 --eval-every 10000 --out runs/demo
+	.venv/bin/priorzoo bench --prior policy=discretized-50 --out runs/demo
 
 test: setup
 	MUJOCO_GL=egl .venv/bin/python -m pytest -q

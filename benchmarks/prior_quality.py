@@ -2,8 +2,8 @@
 
     python benchmarks/prior_quality.py [--episodes 20] [--seed 0] [--out reports/prior_quality]
 
-Runs `priorzoo.priors.quality.quality_table` for the expert-derived policy priors and the
-ground-truth-derived success priors on the paper's 8 tasks, 20 episodes each (episode seeds of
+Runs `priorzoo.priors.quality.quality_table` for the expert-derived policy priors, the
+state-distance value potential and the ground-truth-derived success priors on the paper's 8 tasks, 20 episodes each (episode seeds of
 the quality split, see the module), writes `quality.csv` (every column, counts included) and
 `quality.md`. Re-running skips rows already in the CSV. State only: no frame is rendered.
 """
@@ -21,6 +21,7 @@ SPECS = [
     "policy=discretized-20",
     "policy=discretized-50",
     "policy=gaussian-30",
+    "value=goal-distance",
     "success=env",
     "success=noisy-1.7-9.9",
 ]

@@ -137,13 +137,16 @@ def bench(
     """Run a suite of FAC variants over tasks x seeds; keep every result; render the report."""
     import torch
 
-    from priorzoo.bench.executors import execute
+    from priorzoo.bench.executors import EXECUTORS, execute
     from priorzoo.bench.store import prior_lines, write_bench_report, write_results
     from priorzoo.bench.suite import DEFAULT_SUITE, expand, load_suite
+    from priorzoo.errors import unknown
     from priorzoo.locks import DirLock
 
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
+    if executor not in EXECUTORS:  # before --out is created
+        raise unknown("executor", executor, EXECUTORS)
     s = load_suite(suite or DEFAULT_SUITE)
     scale = scale or ("paper" if torch.cuda.is_available() else "cpu")
     task_list = tuple(t.strip() for t in tasks.split(",")) if tasks else None
@@ -158,11 +161,15 @@ def bench(
     out.mkdir(parents=True, exist_ok=True)
     with DirLock(out, "bench"):
         failed = execute(runs, out, workers, executor, address)
-        results = write_results(out)
+        results = write_results(out, runs)
         print(f"results: {results}")
         prior_lines(out, s.lines, sorted({r.task for r in runs}))
-        report = write_bench_report(out, {"scale": scale})
-        print(f"report: {report}")
+        try:
+            print(f"report: {write_bench_report(out, {'scale': scale})}")
+        except UsageError as e:  # e.g. every run failed: say so below, not 'no rows'
+            if not failed:
+                raise
+            print(f"report: not written ({e})")
     if failed:
         raise UsageError(f"{failed} run(s) failed; see the messages above and re-run to retry them")
 

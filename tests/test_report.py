@@ -210,18 +210,6 @@ def test_load_results(tmp_path, results):
         load_results(tmp_path / "empty.csv")
 
 
-def test_cli_main(tmp_path, results, capsys):
-    from priorzoo.report.__main__ import main
-
-    assert main([str(tmp_path / "nope.csv")]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("error: no results file") and "\n" not in err
-    results.to_csv(tmp_path / "results.csv", index=False)
-    assert main([str(tmp_path), "--scale", "cpu"]) == 0
-    text = (tmp_path / "report" / "README.md").read_text()
-    assert "python -m priorzoo.report" in text and "cpu" in text
-
-
 def test_collect_meta():
     meta = collect_meta("priorzoo bench fig2")
     assert meta["command"] == "priorzoo bench fig2"

@@ -3,10 +3,12 @@
     OUT/runs/<suite>/<task>/<variant>/seed<S>-<run_id>/   config.json, eval.csv, ..., run.json
     OUT/results.csv                                        one row per evaluation of every run
 
-`results.csv` is rebuilt from the run directories (atomically) after each run finishes and at
-the end, never appended to: a killed bench cannot leave it half-written or count a row twice,
-and re-running the bench only adds what is new. One bench process holds OUT/.lock at a time
-(priorzoo.locks), and each trainer holds its run directory's.
+`results.csv` is rebuilt from the run directories (atomically) when a bench starts, after each
+run finishes and at the end, never appended to: a killed bench cannot leave it half-written or
+count a row twice, and re-running the bench only adds what is new. A directory of an older
+configuration of one of the bench's runs (same suite, task, variant, seed; another run_id, e.g.
+after another --prior) stays on disk but is left out of the table. One bench process holds
+OUT/.lock at a time (priorzoo.locks), and each trainer holds its run directory's.
 """
 
 from __future__ import annotations
@@ -42,14 +44,20 @@ def is_finished(run: RunSpec, directory: Path) -> bool:
     return len(ev) > 0 and int(ev.frame.max()) >= run.config.frames
 
 
-def collect(out: Path) -> pd.DataFrame:
-    """The tidy table of every evaluation of every run under OUT/runs."""
+def collect(out: Path, runs: list[RunSpec] | None = None) -> pd.DataFrame:
+    """The tidy table of every evaluation of every run under OUT/runs. With `runs` (the bench's
+    current runs), a directory of an older configuration of one of them (same suite, task,
+    variant and seed, another run_id: e.g. a bench re-run with another --prior) is left out, so
+    that the table and the report show the current command's runs, not a mix; it stays on disk."""
+    current = {(r.suite, r.task, r.variant, r.seed): r.run_id for r in runs or ()}
     frames = []
     for meta_path in sorted((out / "runs").glob("**/run.json")):
         directory = meta_path.parent
         if not (directory / "eval.csv").exists():
             continue
         meta = json.loads(meta_path.read_text())
+        if current.get((meta["suite"], meta["task"], meta["variant"], meta["seed"]), meta["run_id"]) != meta["run_id"]:
+            continue  # superseded by the current configuration of the same run
         cfg = json.loads((directory / "config.json").read_text())
         ev = pd.read_csv(directory / "eval.csv")
         if ev.empty:
@@ -64,11 +72,13 @@ def collect(out: Path) -> pd.DataFrame:
     if not frames:
         return pd.DataFrame(columns=RESULT_COLUMNS)
     table = pd.concat(frames, ignore_index=True)
-    return table[RESULT_COLUMNS].sort_values(["suite", "task", "variant", "seed", "frame"], ignore_index=True)
+    keys = ["suite", "task", "variant", "seed", "run_id", "frame"]
+    return table[RESULT_COLUMNS].sort_values(keys, kind="stable", ignore_index=True)
 
 
-def write_results(out: Path) -> Path:
-    table = collect(out)
+def write_results(out: Path, runs: list[RunSpec] | None = None) -> Path:
+    """Rebuild OUT/results.csv from the run directories (see `collect`), atomically."""
+    table = collect(out, runs)
     path = out / "results.csv"
     tmp = out / "results.csv.tmp"
     table.to_csv(tmp, index=False)

@@ -21,6 +21,7 @@ Priors of FAC variants resolve in this order, later wins: the method's defaults,
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import re
@@ -82,15 +83,32 @@ class RunSpec:
     def run_id(self) -> str:
         """Stable id of the configuration, ignoring fields a resume may change (frames, ...)."""
         d = {k: v for k, v in self.config.to_dict().items() if k not in TrainConfig.RESUMABLE}
-        return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:10]
+        return "r" + hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:9]  # never all digits
 
     def directory(self, root: Path) -> Path:
-        slug = re.sub(r"[^a-z0-9]+", "-", self.variant.lower()).strip("-")
-        return root / "runs" / self.suite / self.task / slug / f"seed{self.seed}-{self.run_id}"
+        return root / "runs" / self.suite / self.task / variant_slug(self.variant) / f"seed{self.seed}-{self.run_id}"
 
     @property
     def label(self) -> str:
         return f"{self.suite}/{self.task}/{self.variant}/seed{self.seed}"
+
+
+def variant_slug(name: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
+
+
+def _train_settings() -> tuple[str, ...]:
+    """What a scale's `train` table may set: TrainConfig and AgentConfig fields, less those the
+    suite or the command line sets itself (task, obs, method, frames, seed, priors, eval cadence)."""
+    from priorzoo.agent.drqv2 import AgentConfig
+
+    fields = {f.name for f in dataclasses.fields(TrainConfig)} | {f.name for f in dataclasses.fields(AgentConfig)}
+    fields -= {"task", "obs", "method", "frames", "seed", "priors", "reward", "agent", "beta",
+               "eval_every_frames", "checkpoint_every_frames", "eval_episodes"}  # fmt: skip
+    return tuple(sorted(fields))
+
+
+TRAIN_SETTINGS = _train_settings()
 
 
 def available_suites() -> list[str]:
@@ -115,9 +133,19 @@ def load_suite(name_or_path: str) -> Suite:
                       tuple(line["spec"] for line in raw.get("lines", ())))  # fmt: skip
     except (KeyError, TypeError) as e:
         raise UsageError(f"suite file '{path}' is malformed: {e}") from None
-    for scale in suite.scales:
-        if scale not in SCALES:
-            raise unknown(f"scale in suite '{suite.name}'", scale, SCALES)
+    for scale_name, scale in suite.scales.items():
+        if scale_name not in SCALES:
+            raise unknown(f"scale in suite '{suite.name}'", scale_name, SCALES)
+        for key in scale.train:  # a typo here would otherwise surface as a TypeError traceback
+            if key not in TRAIN_SETTINGS:
+                raise unknown(f"train setting in suite '{suite.name}' (scales.{scale_name}.train)", key,
+                              TRAIN_SETTINGS)  # fmt: skip
+    seen: dict[str, str] = {}  # variant slug -> name: each variant needs a directory of its own
+    for v in suite.variants:
+        if variant_slug(v.name) in seen:
+            raise UsageError(f"suite '{suite.name}' has two variants named alike: '{seen[variant_slug(v.name)]}' "
+                             f"and '{v.name}' (their run directories would collide)")  # fmt: skip
+        seen[variant_slug(v.name)] = v.name
     return suite
 
 
@@ -127,20 +155,28 @@ def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tup
     if scale not in suite.scales:
         raise unknown(f"scale of suite '{suite.name}'", scale, suite.scales)
     sc = suite.scales[scale]
-    user = {parse_spec(s).kind: s for s in overrides}
+    if seeds is not None and seeds < 1:
+        raise UsageError(f"--seeds must be at least 1, got {seeds}")
+    user: dict[str, str] = {}
+    for text in overrides:  # as `priorzoo train` does: one spec per kind
+        kind = parse_spec(text).kind
+        if kind in user:
+            raise UsageError(f"prior kind '{kind}' given twice ('{user[kind]}', '{text}')")
+        user[kind] = text
+    base = {parse_spec(s).kind: s for s in suite.defaults}
     runs = []
-    for task in tasks or sc.tasks:
-        task = get_task(task).name
+    # a task named twice (--tasks a,a) would be two runs in one directory
+    for task in dict.fromkeys(get_task(t).name for t in (tasks or sc.tasks)):
         for variant in suite.variants:
-            own = {parse_spec(s).kind: s.replace("{task}", task) for s in variant.priors}
-            base = {parse_spec(s).kind: s for s in suite.defaults}
+            own = {parse_spec(s).kind: s for s in variant.priors}
             # Baselines keep their own priors: a `--prior` override must not turn DrQ-v2 into FAC.
-            priors = tuple(({**base, **user, **own} if variant.method == "fac" else own).values())
-            for seed in range(1, (seeds or sc.seeds) + 1):
+            chosen = {**base, **user, **own} if variant.method == "fac" else own
+            priors = tuple(s.replace("{task}", task) for s in chosen.values())  # wherever the spec came from
+            for seed in range(1, (seeds if seeds is not None else sc.seeds) + 1):
                 cfg = make_config(task, obs=obs or sc.obs, method=variant.method, priors=priors,
                                   alpha=variant.alpha, beta=variant.beta, seed=seed,
-                                  frames=frames or sc.frames, eval_every_frames=sc.eval_every,
-                                  checkpoint_every_frames=sc.eval_every, eval_episodes=sc.eval_episodes,
-                                  **sc.train)  # fmt: skip
+                                  frames=frames if frames is not None else sc.frames,
+                                  eval_every_frames=sc.eval_every, checkpoint_every_frames=sc.eval_every,
+                                  eval_episodes=sc.eval_episodes, **sc.train)  # fmt: skip
                 runs.append(RunSpec(suite.name, task, variant.name, seed, cfg))
     return runs

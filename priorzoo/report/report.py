@@ -78,18 +78,6 @@ def load_results(path: Path | str) -> pd.DataFrame:
     return validate_results(df)
 
 
-def load_prior_lines(path: Path | str) -> pd.DataFrame:
-    """The prior-alone table (task, name, success_rate[, suite]) from a CSV. Raises `UsageError`."""
-    path = Path(path)
-    if not path.is_file():
-        raise UsageError(f"no prior-lines file '{path}'")
-    try:
-        df = pd.read_csv(path)
-    except pd.errors.EmptyDataError:
-        raise UsageError(f"prior-lines file '{path}' is empty") from None
-    return validate_prior_lines(df)
-
-
 # --------------------------------------------------------------------------- provenance
 
 

@@ -1,0 +1,172 @@
+"""`priorzoo distill {data,idm,policy,success,vip,report}`: train the learned priors.
+
+Registered in priorzoo/cli.py with
+`from priorzoo.distill.cli import app as distill_app; app.add_typer(distill_app, name="distill")`;
+`python -m priorzoo.distill.cli ...` runs the same commands on its own.
+
+Every training command resumes from its `--work` folder (default runs/distill/<out's name>),
+writes a checkpoint folder to `--out` whose config records the exact command (every option
+spelled out) that re-creates it, and, for priors, measures it with `evaluate_prior`.
+Options left out take the pipeline's defaults (Table 1 of the paper where it gives them).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+app = typer.Typer(no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Train learned priors from rendered rollouts and videos.")
+
+Out = Annotated[Optional[Path], typer.Option(help="checkpoint folder to write")]
+Work = Annotated[Optional[Path], typer.Option(help="training state (resumed); default runs/distill/<out's name>")]
+Size = Annotated[Optional[str], typer.Option(help="paper (128 planes) or cpu (32)")]
+Epochs = Annotated[Optional[int], typer.Option(help="passes over the training samples")]
+BatchSize = Annotated[Optional[int], typer.Option(help="minibatch size (Table 1: 256)")]
+Lr = Annotated[Optional[float], typer.Option(help="AdamW learning rate, cosine-decayed to 0")]
+WeightDecay = Annotated[Optional[float], typer.Option(help="AdamW weight decay (Table 1: 1e-4)")]
+GradClip = Annotated[Optional[float], typer.Option(help="max gradient norm (Table 1: 1)")]
+Shift = Annotated[Optional[int], typer.Option(help="random-shift augmentation in pixels (0: off)")]
+ValFraction = Annotated[Optional[float], typer.Option(help="fraction of episodes per task held out")]
+Seed = Annotated[Optional[int], typer.Option(help="initialisation, sample order and augmentation")]
+Bf16 = Annotated[bool, typer.Option("--bf16/--no-bf16", help="bf16 autocast + channels_last (2-4x on AMX CPUs)")]
+Device = Annotated[Optional[str], typer.Option(help="cpu, cuda, cuda:1, ...")]
+EvalEpisodes = Annotated[Optional[int], typer.Option(help="evaluate_prior episodes per task once trained (0: skip)")]
+ReportCsv = Annotated[Optional[Path], typer.Option(help="also merge the quality rows into this CSV")]
+StopAfter = Annotated[Optional[int], typer.Option(help="stop after this many steps (state saved; re-run to continue)")]
+Threads = Annotated[int, typer.Option(help="torch threads")]
+Data = Annotated[Path, typer.Option(help="a data directory of `priorzoo distill data`")]
+Videos = Annotated[Path, typer.Option(help="a video folder (<task>/<id>/000.png... or <task>/<id>.mp4) or a data directory")]
+Sources = Annotated[Optional[str], typer.Option(help="comma-separated episode sources: noisy, random")]
+
+
+def _settings(cls, options: dict):
+    """The pipeline's settings from the options given; the others keep the pipeline's defaults."""
+    given = {k: v for k, v in options.items() if v is not None}
+    if "sources" in given:
+        given["sources"] = tuple(s.strip() for s in given["sources"].split(","))
+    return cls(**given)
+
+
+def _start(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def _done(path: Path | None) -> None:
+    if path is not None:
+        print(f"checkpoint: {path}")
+
+
+@app.command()
+def data(
+    out: Annotated[Path, typer.Option(help="data directory (resumed if it exists)")] = Path("runs/distill/data"),
+    tasks: Annotated[Optional[str], typer.Option(help="comma-separated tasks (default: the paper's 8)")] = None,
+    noisy: Annotated[int, typer.Option(help="noisy-expert episodes per task")] = 12,
+    random: Annotated[int, typer.Option(help="random-action episodes per task")] = 6,
+    noise: Annotated[float, typer.Option(help="std of the Gaussian noise on the expert's actions")] = 0.3,
+    seed: Annotated[int, typer.Option(help="layouts and noise")] = 0,
+) -> None:
+    """Render noisy-expert and random-action episodes of each task as .npz (frames, states, actions, success)."""
+    from priorzoo.distill.data import DataSettings, render_dataset
+    from priorzoo.tasks import PAPER_TASKS, get_task
+
+    names = tuple(get_task(t.strip()).name for t in tasks.split(",")) if tasks else tuple(PAPER_TASKS)
+    path = render_dataset(DataSettings(out=out, tasks=names, noisy=noisy, random=random, noise=noise, seed=seed))
+    print(f"data: {path}")
+
+
+@app.command()
+def idm(
+    data: Data = Path("runs/distill/data"), out: Out = None, work: Work = None, sources: Sources = None,
+    size: Size = None, epochs: Epochs = None, batch_size: BatchSize = None, lr: Lr = None,
+    weight_decay: WeightDecay = None, grad_clip: GradClip = None, shift: Shift = None,
+    val_fraction: ValFraction = None, seed: Seed = None, bf16: Bf16 = False, device: Device = None,
+    stop_after: StopAfter = None, threads: Threads = 1,
+) -> None:  # fmt: skip
+    """Train the inverse dynamics model rho(o_t, o_{t+1}) -> a_t (Table 1: lr 1e-4, 50 epochs)."""
+    options = dict(locals())  # the options only: taken before any import
+    from priorzoo.distill.idm import IDMSettings, run_idm
+
+    _start(options.pop("threads"))
+    stop = options.pop("stop_after")
+    _done(run_idm(_settings(IDMSettings, options), stop_after=stop))
+
+
+@app.command()
+def policy(
+    videos: Videos = Path("runs/distill/videos"), idm: Annotated[Optional[Path], typer.Option(help="IDM checkpoint folder")] = None,
+    out: Out = None, work: Work = None, size: Size = None, epochs: Epochs = None, batch_size: BatchSize = None,
+    lr: Lr = None, weight_decay: WeightDecay = None, grad_clip: GradClip = None, shift: Shift = None,
+    val_fraction: ValFraction = None, seed: Seed = None, bf16: Bf16 = False, device: Device = None,
+    eval_episodes: EvalEpisodes = None, report_csv: ReportCsv = None, stop_after: StopAfter = None, threads: Threads = 1,
+) -> None:  # fmt: skip
+    """Distil the policy prior: label videos with the IDM, regress frames + task one-hot on them (Table 1: lr 5e-4, 300 epochs)."""
+    options = dict(locals())  # the options only: taken before any import
+    from priorzoo.distill.policy import PolicySettings, run_policy
+
+    _start(options.pop("threads"))
+    stop = options.pop("stop_after")
+    _done(run_policy(_settings(PolicySettings, options), stop_after=stop))
+
+
+@app.command()
+def success(
+    data: Data = Path("runs/distill/data"), out: Out = None, work: Work = None, sources: Sources = None,
+    size: Size = None, epochs: Epochs = None, batch_size: BatchSize = None, lr: Lr = None,
+    weight_decay: WeightDecay = None, grad_clip: GradClip = None, shift: Shift = None,
+    val_fraction: ValFraction = None, seed: Seed = None, bf16: Bf16 = False, device: Device = None,
+    eval_episodes: EvalEpisodes = None, report_csv: ReportCsv = None, stop_after: StopAfter = None, threads: Threads = 1,
+) -> None:  # fmt: skip
+    """Train the success classifier on frames labelled by ground-truth success; threshold from held-out episodes."""
+    options = dict(locals())  # the options only: taken before any import
+    from priorzoo.distill.success import SuccessSettings, run_success
+
+    _start(options.pop("threads"))
+    stop = options.pop("stop_after")
+    _done(run_success(_settings(SuccessSettings, options), stop_after=stop))
+
+
+@app.command()
+def vip(
+    videos: Videos = Path("runs/distill/videos"), out: Out = None, work: Work = None, size: Size = None,
+    embed_dim: Annotated[Optional[int], typer.Option(help="embedding size")] = None,
+    gamma: Annotated[Optional[float], typer.Option(help="VIP's discount")] = None,
+    epochs: Epochs = None, batch_size: BatchSize = None, lr: Lr = None, weight_decay: WeightDecay = None,
+    grad_clip: GradClip = None, shift: Shift = None, val_fraction: ValFraction = None, seed: Seed = None,
+    bf16: Bf16 = False, device: Device = None, eval_episodes: EvalEpisodes = None, report_csv: ReportCsv = None,
+    stop_after: StopAfter = None, threads: Threads = 1,
+) -> None:  # fmt: skip
+    """Train an in-domain VIP encoder on task videos (the VIP objective, a small CPU-sized backbone)."""
+    options = dict(locals())  # the options only: taken before any import
+    from priorzoo.distill.indomain_vip import VIPSettings, run_vip
+
+    _start(options.pop("threads"))
+    stop = options.pop("stop_after")
+    _done(run_vip(_settings(VIPSettings, options), stop_after=stop))
+
+
+@app.command()
+def report(
+    checkpoints: Annotated[Path, typer.Option(help="root of the shipped checkpoints")] = Path("checkpoints"),
+    csv: Annotated[Path, typer.Option(help="the quality CSV the pipelines filled (--report-csv)")] = Path("reports/learned_priors/quality.csv"),
+    out: Annotated[Path, typer.Option(help="Markdown report to write")] = Path("reports/learned_priors/quality.md"),
+) -> None:  # fmt: skip
+    """Write the quality report of the learned checkpoints (commands, data, measured quality)."""
+    from priorzoo.distill.report import write_quality_report
+
+    print(f"report: {write_quality_report(checkpoints, csv, out)}")
+
+
+if __name__ == "__main__":
+    from priorzoo.errors import UsageError
+
+    try:
+        app()
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)

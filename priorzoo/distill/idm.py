@@ -1,0 +1,147 @@
+"""The inverse dynamics model rho(o_t, o_{t+1}) -> a_t, trained on rendered rollouts.
+
+The paper trains it on DrQ-v2's 1M-frame replay buffers; here the data are noisy-expert and
+random-action episodes (`priorzoo distill data`): both the states a task's solution passes
+through and the wide action coverage of random play. Loss: MSE to the executed action. Held-out
+error: whole episodes per task and source (`--val-fraction`), reported as MSE, per-dimension
+MAE (x, y, z, gripper) and the MSE of always predicting the training mean (chance).
+
+The checkpoint is stored as a `policy`-kind folder named `idm` because a checkpoint's kind must
+be a prior kind; it is not a prior on its own (it needs the next frame) but the labeller that
+`priorzoo distill policy --idm PATH` reads.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from priorzoo.checkpoint import load_prior_checkpoint
+from priorzoo.distill.data import SOURCES, EpisodeRecord, load_episodes, read_manifest, split_episodes
+from priorzoo.distill.nets import InverseDynamics, network_of
+from priorzoo.distill.pipeline import TrainSettings, chain, command, finite, ship
+from priorzoo.distill.training import FitResult, fit, predict, random_shift
+from priorzoo.errors import UsageError
+
+DIMS = ("x", "y", "z", "gripper")
+
+
+@dataclass(frozen=True, kw_only=True)
+class IDMSettings(TrainSettings):
+    data: Path
+    out: Path = Path("checkpoints/idm-cpu")
+    sources: tuple[str, ...] = SOURCES
+    epochs: int = 50  # Table 1
+    lr: float = 1e-4  # Table 1
+
+
+class PairBatches:
+    """(o_t, o_{t+1}, a_t) of a set of episodes; both frames of a pair get the same shift."""
+
+    def __init__(self, episodes: Sequence[EpisodeRecord], shift: int) -> None:
+        if not episodes:
+            raise UsageError("no episodes to train the inverse dynamics model on")
+        self.frames = np.concatenate([ep.frames for ep in episodes])
+        starts = np.cumsum([0] + [len(ep.frames) for ep in episodes[:-1]])
+        self.pairs = np.concatenate([s + np.arange(ep.steps) for s, ep in zip(starts, episodes)])
+        self.actions = np.concatenate([ep.actions for ep in episodes]).astype(np.float32)
+        self.size, self.shift = len(self.pairs), shift
+
+    def batch(self, indices: np.ndarray, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
+        i = self.pairs[indices]
+        both = random_shift(np.concatenate([self.frames[i], self.frames[i + 1]], axis=1), self.shift, rng)
+        return torch.from_numpy(both[:, :3]), torch.from_numpy(both[:, 3:]), torch.from_numpy(self.actions[indices])
+
+
+def idm_loss(model: InverseDynamics, frames: torch.Tensor, next_frames: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    return F.mse_loss(model(frames, next_frames).float(), actions)
+
+
+def label_actions(model: InverseDynamics, frames: np.ndarray) -> np.ndarray:
+    """Pseudo-actions of one video: (T, 3, 84, 84) frames -> (T-1, 4)."""
+    return predict(model, frames[:-1], frames[1:])
+
+
+def action_errors(predicted: np.ndarray, actions: np.ndarray, prefix: str = "") -> dict:
+    """MSE (mean over dimensions) and per-dimension MAE of predicted actions."""
+    diff = predicted - actions
+    out = {f"{prefix}mse": float(np.mean(diff**2))}
+    out.update({f"{prefix}mae_{d}": float(v) for d, v in zip(DIMS, np.abs(diff).mean(0))})
+    return out
+
+
+def train_idm_network(train: Sequence[EpisodeRecord], settings: IDMSettings, fingerprint: dict,
+                      stop_after: int | None = None, progress: bool = True) -> tuple[InverseDynamics, FitResult]:  # fmt: skip
+    torch.manual_seed(settings.seed)
+    model = InverseDynamics(settings.channels)
+    result = fit(model, PairBatches(train, settings.shift), idm_loss, settings.fit_settings(), settings.work_dir,
+                 label="idm", fingerprint=fingerprint, stop_after=stop_after, progress=progress)  # fmt: skip
+    return model, result
+
+
+def evaluate_idm(model: InverseDynamics, train: Sequence[EpisodeRecord], val: Sequence[EpisodeRecord]) -> dict:
+    """Held-out action errors, per source too, beside the chance level (the training mean)."""
+    mean = np.concatenate([ep.actions for ep in train]).mean(0)
+    metrics = {}
+    for source in (None, *SOURCES):
+        eps = [ep for ep in val if source in (None, ep.source)]
+        if not eps:
+            continue
+        prefix = "val_" if source is None else f"val_{source}_"
+        pred = np.concatenate([label_actions(model, ep.frames) for ep in eps])
+        truth = np.concatenate([ep.actions for ep in eps])
+        metrics.update(action_errors(pred, truth, prefix))
+        metrics[f"{prefix}chance_mse"] = float(np.mean((truth - mean) ** 2))
+    return metrics
+
+
+def load_idm(path: Path) -> tuple[InverseDynamics, dict]:
+    return load_prior_checkpoint(path, "policy", "idm", network_of)
+
+
+def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
+    """Train (or resume) the IDM, measure it, write its checkpoint folder; None if stopped early."""
+    manifest = read_manifest(settings.data)
+    episodes = load_episodes(settings.data, settings.sources)
+    train, val = split_episodes(episodes, settings.val_fraction)
+    arch = {"network": "idm", "channels": settings.channels, "size": settings.size, "image_size": 84}
+    fingerprint = {"arch": arch, "data": manifest["command"], "shift": settings.shift,
+                   "actions": hashlib.sha1(np.concatenate([ep.actions for ep in train]).tobytes()).hexdigest()}  # fmt: skip
+    model, result = train_idm_network(train, settings, fingerprint, stop_after, progress)
+    if not result.finished:
+        print(f"[idm] stopped at step {result.steps}/{result.total_steps}; re-run to continue")
+        return None
+    metrics = {**evaluate_idm(model, train, val), "train_loss": result.epoch_losses[-1]}
+    pairs = sum(ep.steps for ep in train)
+    held = sum(ep.steps for ep in val)
+    description = (
+        "Inverse dynamics model rho(o_t, o_{t+1}) -> a_t (the paper's appendix A.3 architecture at "
+        f"{settings.size} size: {settings.channels} planes). Not a prior by itself: it labels task "
+        "videos with pseudo-actions for `priorzoo distill policy --idm PATH` (the usage lines below "
+        "do not apply to it). "
+        f"Data: {len(train)} training episodes ({pairs} frame pairs) of {', '.join(settings.sources)} "
+        f"rollouts on {len(manifest['tasks'])} tasks, noise std {manifest['noise']:g} for the noisy "
+        f"expert; {len(val)} held-out episodes ({held} pairs) measure the error. "
+        f"Training: AdamW lr {settings.lr:g}, weight decay {settings.weight_decay:g}, cosine schedule, "
+        f"grad clip {settings.grad_clip:g}, batch {settings.batch_size}, {settings.epochs} epochs "
+        f"({result.total_steps} steps), random shift {settings.shift} px, "
+        f"{'bf16 autocast' if settings.bf16 else 'fp32'}, {result.wall_s / 60:.1f} min on {settings.device}. "
+        f"Held-out MSE {metrics['val_mse']:.4f} vs {metrics['val_chance_mse']:.4f} for the mean action. "
+        "Metrics: val_* on the held-out episodes (val_noisy_*, val_random_* per source), chance = always "
+        "the training mean action (priorzoo/distill/idm.py)."
+    )
+    config = {
+        "kind": "policy", "name": "idm", "arch": arch, "tasks": list(manifest["tasks"]),
+        "train_command": chain(manifest["command"], command("idm", settings)),
+        "metrics": finite(metrics), "description": description,
+        "training": {**settings.training_record(), "train_pairs": pairs, "val_pairs": held,
+                     "steps": result.total_steps, "wall_s": round(result.wall_s, 1),
+                     "epoch_losses": result.epoch_losses},
+    }  # fmt: skip
+    return ship(settings.out, model, config)

@@ -1,0 +1,128 @@
+"""The networks of the learned priors, all built on the paper's downsample model (appendix A.3).
+
+DownsampleModel   84x84 image(s) -> C x 2 x 2: a stride-2 conv to C planes (42x42), then three
+                  stages of 2 residual blocks, each followed by an average pooling:
+                  AvgPool(3, 2, pad 1) -> 21x21, AvgPool(5, 3, pad 1) -> 7x7, AvgPool(4, 3) -> 2x2.
+                  The paper's size is C = 128 (a 512-d flattened output); `cpu` is C = 32.
+InverseDynamics   rho(o_t, o_{t+1}) -> a_t: both frames stacked on channels (6 x 84 x 84),
+                  downsample, flatten, MLP 4C -> 64 -> 64 -> 4.
+TaskConditioned   M(o | task): downsample one frame, flatten, concat the task one-hot,
+                  MLP 4C + n_tasks -> 64 -> 64 -> out. The distilled policy (out 4) and the
+                  success classifier (out 1, a logit) are this network.
+GoalEmbedding     phi(o) for in-domain VIP: downsample, flatten, Linear -> D.
+
+Frames enter as uint8 (B, 3, H, W) pixels and are scaled to [0, 1] inside `forward`, so a prior
+feeds rendered frames as they are. Residual blocks are MuZero/EfficientZero's (the source of this
+downsample model): conv3x3-BN-ReLU-conv3x3-BN, plus the input, ReLU.
+
+Two departures from the appendix's text, both forced: its last linear layer "with ReLU" could not
+output negative actions, so action heads end in tanh (actions are in [-1, 1]); and its ReLU after
+each pooling is left out because it is an identity there (the blocks before it end in ReLU).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from priorzoo.errors import UsageError
+
+IMAGE_SIZE = 84  # the pooling arithmetic above gives 2x2 only from 84x84
+ACTION_DIM = 4
+HIDDEN = 64  # the appendix's MLP width
+SIZES = {"paper": 128, "cpu": 32}  # planes of the downsample model
+NETWORKS = ("idm", "policy", "success", "vip")
+
+
+def check_size(size: str) -> int:
+    if size not in SIZES:
+        raise UsageError(f"unknown size '{size}'; accepted: {', '.join(SIZES)}")
+    return SIZES[size]
+
+
+class ResidualBlock(nn.Module):
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(channels)
+        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = torch.relu(self.bn1(self.conv1(x)))
+        return torch.relu(x + self.bn2(self.conv2(y)))
+
+
+class DownsampleModel(nn.Module):
+    def __init__(self, in_channels: int, channels: int) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(in_channels, channels, 3, stride=2, padding=1, bias=False)
+        self.bn = nn.BatchNorm2d(channels)
+        self.stages = nn.ModuleList(nn.Sequential(ResidualBlock(channels), ResidualBlock(channels)) for _ in range(3))
+        self.pools = nn.ModuleList([nn.AvgPool2d(3, 2, 1), nn.AvgPool2d(5, 3, 1), nn.AvgPool2d(4, 3)])
+        self.out_dim = channels * 2 * 2
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, in_channels, 84, 84) uint8 or float pixels in [0, 255] -> (B, 4C)."""
+        if frames.shape[-2:] != (IMAGE_SIZE, IMAGE_SIZE):
+            raise ValueError(f"the downsample model takes {IMAGE_SIZE}x{IMAGE_SIZE} images, got {tuple(frames.shape[-2:])}")
+        x = torch.relu(self.bn(self.conv(frames.float() / 255.0)))
+        for stage, pool in zip(self.stages, self.pools):
+            x = pool(stage(x))
+        return x.flatten(1)
+
+
+def mlp_head(in_dim: int, out_dim: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(in_dim, HIDDEN), nn.ReLU(), nn.Linear(HIDDEN, HIDDEN), nn.ReLU(), nn.Linear(HIDDEN, out_dim))
+
+
+class InverseDynamics(nn.Module):
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.downsample = DownsampleModel(6, channels)
+        self.head = mlp_head(self.downsample.out_dim, ACTION_DIM)
+
+    def forward(self, frames: torch.Tensor, next_frames: torch.Tensor) -> torch.Tensor:
+        """(B, 3, 84, 84) o_t and o_{t+1} -> (B, 4) a_t in [-1, 1]."""
+        return torch.tanh(self.head(self.downsample(torch.cat([frames, next_frames], dim=1))))
+
+
+class TaskConditioned(nn.Module):
+    def __init__(self, channels: int, n_tasks: int, out_dim: int) -> None:
+        super().__init__()
+        self.n_tasks = n_tasks
+        self.downsample = DownsampleModel(3, channels)
+        self.head = mlp_head(self.downsample.out_dim + n_tasks, out_dim)
+
+    def forward(self, frames: torch.Tensor, task_ids: torch.Tensor) -> torch.Tensor:
+        """(B, 3, 84, 84) frames and (B,) task indices -> (B, out_dim) raw outputs."""
+        onehot = nn.functional.one_hot(task_ids.long(), self.n_tasks).float()
+        return self.head(torch.cat([self.downsample(frames), onehot], dim=1))
+
+
+class GoalEmbedding(nn.Module):
+    def __init__(self, channels: int, embed_dim: int) -> None:
+        super().__init__()
+        self.downsample = DownsampleModel(3, channels)
+        self.project = nn.Linear(self.downsample.out_dim, embed_dim)
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, 3, 84, 84) frames -> (B, D) embeddings."""
+        return self.project(self.downsample(frames))
+
+
+def build_network(arch: dict) -> nn.Module:
+    """The network a checkpoint's `arch` describes: {"network": one of NETWORKS, "channels", ...}."""
+    network, channels = arch.get("network"), arch.get("channels")
+    if network not in NETWORKS or not isinstance(channels, int):
+        raise UsageError(f"arch {arch} names no known network ({', '.join(NETWORKS)}) with integer channels")
+    if network == "idm":
+        return InverseDynamics(channels)
+    if network == "vip":
+        return GoalEmbedding(channels, int(arch["embed_dim"]))
+    return TaskConditioned(channels, int(arch["n_tasks"]), ACTION_DIM if network == "policy" else 1)
+
+
+def network_of(config: dict) -> nn.Module:
+    """`build` for priorzoo.checkpoint.load_prior_checkpoint: the network of a checkpoint config."""
+    return build_network(config["arch"])

@@ -1,0 +1,120 @@
+"""The distilled policy prior M_pi(o | T): task videos -> IDM pseudo-actions -> supervised policy.
+
+Section 4.3 / appendix A.3: videos of each task (the paper: 100 Seer videos per task, 1000 for
+bin-picking) are labelled frame by frame with the inverse dynamics model, a_t = rho(o_t, o_{t+1}),
+and one multi-task policy learns o_t, one-hot(T) -> a_t by regression (MSE, tanh output). Videos
+are a folder from any generator (priorzoo.distill.videos) or the noisy-expert episodes of a data
+directory; for the latter the true actions are known, so the pseudo-labels' own error is reported
+(`label_mse`), and the policy's error against the true actions (`val_true_mse`) beside its error
+against the labels it learned (`val_label_mse`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from priorzoo.distill.data import MANIFEST, read_manifest, split_episodes
+from priorzoo.distill.idm import action_errors, label_actions, load_idm
+from priorzoo.distill.nets import TaskConditioned
+from priorzoo.distill.pipeline import PriorSettings, chain, command, finite, ship_measured
+from priorzoo.distill.training import FrameBatches, fit, predict
+from priorzoo.distill.videos import Video, load_videos, video_tasks
+from priorzoo.priors.quality import POLICY_COLUMNS
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolicySettings(PriorSettings):
+    videos: Path
+    idm: Path = Path("checkpoints/idm-cpu")
+    out: Path = Path("checkpoints/distilled-cpu")
+    epochs: int = 300  # Table 1
+    lr: float = 5e-4  # Table 1
+
+
+def policy_loss(model: TaskConditioned, frames: torch.Tensor, task_ids: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    return F.mse_loss(torch.tanh(model(frames, task_ids).float()), actions)
+
+
+def policy_actions(model: TaskConditioned, frames: np.ndarray, task_id: int) -> np.ndarray:
+    return predict(lambda f, t: torch.tanh(model(f, t)), frames, np.full(len(frames), task_id))
+
+
+def samples(videos: list[Video], labels: list[np.ndarray], tasks: list[str], shift: int) -> FrameBatches:
+    """Every frame but each video's last (which has no next frame, so no label)."""
+    return FrameBatches(np.concatenate([v.frames[:-1] for v in videos]),
+                        np.concatenate([np.full(len(v.frames) - 1, tasks.index(v.task)) for v in videos]),
+                        np.concatenate(labels), shift)  # fmt: skip
+
+
+def run_policy(settings: PolicySettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
+    videos = load_videos(settings.videos)
+    tasks = video_tasks(videos)
+    idm, idm_config = load_idm(settings.idm)
+    if progress:
+        print(f"[policy] labelling {len(videos)} videos ({sum(len(v.frames) for v in videos)} frames) "
+              f"with the IDM {settings.idm}", file=sys.stderr, flush=True)  # fmt: skip
+    labels = [label_actions(idm, v.frames) for v in videos]
+    known = [i for i, v in enumerate(videos) if v.actions is not None]
+    metrics = {}
+    if known:
+        metrics.update(action_errors(np.concatenate([labels[i] for i in known]),
+                                     np.concatenate([videos[i].actions for i in known]), "label_"))  # fmt: skip
+    index = {id(v): i for i, v in enumerate(videos)}
+    train, val = split_episodes(videos, settings.val_fraction)
+    arch = {"network": "policy", "channels": settings.channels, "size": settings.size, "n_tasks": len(tasks),
+            "image_size": 84, "output": "tanh"}  # fmt: skip
+    data = samples(train, [labels[index[id(v)]] for v in train], tasks, settings.shift)
+    fingerprint = {"arch": arch, "tasks": tasks, "shift": settings.shift,
+                   "labels": hashlib.sha1(data.targets.tobytes()).hexdigest()}  # fmt: skip
+    torch.manual_seed(settings.seed)
+    model = TaskConditioned(settings.channels, len(tasks), 4)
+    result = fit(model, data, policy_loss, settings.fit_settings(), settings.work_dir, label="policy",
+                 fingerprint=fingerprint, stop_after=stop_after, progress=progress)  # fmt: skip
+    if not result.finished:
+        print(f"[policy] stopped at step {result.steps}/{result.total_steps}; re-run to continue")
+        return None
+    if val:
+        pred = [policy_actions(model, v.frames[:-1], tasks.index(v.task)) for v in val]
+        metrics.update(action_errors(np.concatenate(pred), np.concatenate([labels[index[id(v)]] for v in val]), "val_label_"))
+        if all(v.actions is not None for v in val):
+            metrics.update(action_errors(np.concatenate(pred), np.concatenate([v.actions for v in val]), "val_true_"))
+    metrics["train_loss"] = result.epoch_losses[-1]
+    source = (f"the noisy-expert episodes of {settings.videos} (noise std {read_manifest(settings.videos)['noise']:g})"
+              if (Path(settings.videos) / MANIFEST).is_file() else f"the videos in {settings.videos}")  # fmt: skip
+    description = (
+        "Distilled policy prior M_pi(o | T) (the paper's appendix A.3 architecture at "
+        f"{settings.size} size: {settings.channels} planes, one-hot of {len(tasks)} tasks): one 84x84 RGB "
+        f"frame -> an action. Data: {len(videos)} videos, {source}, labelled with pseudo-actions by "
+        f"the inverse dynamics model {settings.idm}"
+        + (f" (label MSE {metrics['label_mse']:.4f} against the true actions)" if known else "")
+        + f"; {len(train)} videos ({data.size} frames) train, {len(val)} held out. "
+        f"Training: AdamW lr {settings.lr:g}, weight decay {settings.weight_decay:g}, cosine schedule, "
+        f"grad clip {settings.grad_clip:g}, batch {settings.batch_size}, {settings.epochs} epochs "
+        f"({result.total_steps} steps), random shift {settings.shift} px, "
+        f"{'bf16 autocast' if settings.bf16 else 'fp32'}, {result.wall_s / 60:.1f} min on {settings.device}. "
+        f"Quality: evaluate_prior with {settings.eval_episodes} episodes per task (success alone, "
+        "distance to the scripted expert's action). Metrics: mean_* = evaluate_prior averaged over the tasks; "
+        "label_* = the IDM's pseudo-labels against the true actions; val_label_* / val_true_* = the policy on "
+        "held-out videos against the pseudo-labels / the true actions (priorzoo/distill/policy.py)."
+    )
+    config = {
+        "kind": "policy", "name": "distilled", "arch": arch, "tasks": tasks,
+        "train_command": chain(idm_config["train_command"], _videos_command(settings.videos), command("policy", settings)),
+        "metrics": finite(metrics), "description": description,
+        "training": {**settings.training_record(), "videos": len(videos), "train_frames": data.size,
+                     "steps": result.total_steps, "wall_s": round(result.wall_s, 1),
+                     "epoch_losses": result.epoch_losses},
+    }  # fmt: skip
+    return ship_measured(settings.out, model, config, POLICY_COLUMNS[:4], settings, progress)
+
+
+def _videos_command(videos: Path) -> str:
+    """The data command of rendered videos; '' for a folder made elsewhere."""
+    return read_manifest(videos)["command"] if (Path(videos) / MANIFEST).is_file() else ""

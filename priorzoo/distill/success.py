@@ -1,0 +1,138 @@
+"""The success classifier M_R(o | T): one frame and the task one-hot -> success or not.
+
+Appendix A.1: a multi-task model distilled from 50k frames labelled by the ground-truth success
+signal, 1.7% false positives and 9.9% false negatives. Here: every frame of a data directory's
+noisy-expert and random episodes, labelled by Meta-World's per-step success flag; the network is
+the policy's (downsample model + one-hot MLP) with one logit. Positives are rare (random play
+almost never succeeds), so the loss weighs them by negatives / positives; the decision threshold
+on the predicted probability is the one that minimises FP rate + FN rate on the held-out
+episodes, and is part of the checkpoint (`arch.threshold`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from priorzoo.distill.data import SOURCES, EpisodeRecord, load_episodes, read_manifest, split_episodes
+from priorzoo.distill.nets import TaskConditioned
+from priorzoo.distill.pipeline import PriorSettings, chain, command, finite, quality_metrics, quality_rows, ship
+from priorzoo.distill.training import FrameBatches, fit, predict
+from priorzoo.errors import UsageError
+THRESHOLDS = np.linspace(0.01, 0.99, 99)
+QUALITY_COLUMNS = ("fp_rate", "fn_rate", "expert_fp_rate", "expert_fn_rate", "random_fp_rate")  # of evaluate_prior
+
+
+@dataclass(frozen=True, kw_only=True)
+class SuccessSettings(PriorSettings):
+    data: Path
+    out: Path = Path("checkpoints/success-classifier-cpu")
+    sources: tuple[str, ...] = SOURCES
+    epochs: int = 20
+    lr: float = 5e-4  # the policy's (same network); the paper gives none for this model
+
+
+def frame_samples(episodes: list[EpisodeRecord], tasks: list[str], shift: int) -> FrameBatches:
+    return FrameBatches(np.concatenate([ep.frames for ep in episodes]),
+                        np.concatenate([np.full(len(ep.frames), tasks.index(ep.task)) for ep in episodes]),
+                        np.concatenate([ep.success > 0.5 for ep in episodes])[:, None], shift)  # fmt: skip
+
+
+def success_probability(model: TaskConditioned, frames: np.ndarray, task_ids: np.ndarray) -> np.ndarray:
+    return predict(lambda f, t: torch.sigmoid(model(f, t)[:, 0]), frames, task_ids)
+
+
+def error_rates(predicted: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """(false positives / negatives, false negatives / positives); NaN where a class is absent."""
+    neg, pos = (~truth).sum(), truth.sum()
+    fp = (predicted & ~truth).sum() / neg if neg else float("nan")
+    fn = (~predicted & truth).sum() / pos if pos else float("nan")
+    return float(fp), float(fn)
+
+
+def choose_threshold(prob: np.ndarray, truth: np.ndarray) -> float:
+    """The threshold minimising FP rate + FN rate (the lowest such, for ties); 0.5 without both classes."""
+    if truth.all() or not truth.any():
+        return 0.5
+    costs = [sum(error_rates(prob > t, truth)) for t in THRESHOLDS]
+    return float(THRESHOLDS[int(np.argmin(costs))])
+
+
+def run_success(settings: SuccessSettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
+    manifest = read_manifest(settings.data)
+    tasks = list(manifest["tasks"])
+    train, val = split_episodes(load_episodes(settings.data, settings.sources), settings.val_fraction)
+    if not val:
+        raise UsageError("the success classifier needs held-out episodes to choose its threshold (--val-fraction > 0)")
+    data = frame_samples(train, tasks, settings.shift)
+    positives = int(data.targets.sum())
+    if positives == 0:
+        raise UsageError(f"no successful frame in the training episodes of '{settings.data}'")
+    pos_weight = (data.size - positives) / positives
+    arch = {"network": "success", "channels": settings.channels, "size": settings.size, "n_tasks": len(tasks),
+            "image_size": 84}  # fmt: skip
+    fingerprint = {"arch": arch, "data": manifest["command"], "sources": list(settings.sources),
+                   "shift": settings.shift, "frames": data.size, "positives": positives}  # fmt: skip
+
+    def loss(model, frames, task_ids, labels):
+        weight = torch.tensor([pos_weight], device=labels.device)
+        return F.binary_cross_entropy_with_logits(model(frames, task_ids).float(), labels, pos_weight=weight)
+
+    torch.manual_seed(settings.seed)
+    model = TaskConditioned(settings.channels, len(tasks), 1)
+    result = fit(model, data, loss, settings.fit_settings(), settings.work_dir, label="success",
+                 fingerprint=fingerprint, stop_after=stop_after, progress=progress)  # fmt: skip
+    if not result.finished:
+        print(f"[success] stopped at step {result.steps}/{result.total_steps}; re-run to continue")
+        return None
+    held = frame_samples(val, tasks, 0)
+    prob = success_probability(model, held.frames, held.task_ids)
+    truth = held.targets[:, 0] > 0.5
+    threshold = choose_threshold(prob, truth)
+    fp, fn = error_rates(prob > threshold, truth)
+    metrics = {"threshold": threshold, "val_fp_rate": fp, "val_fn_rate": fn, "val_frames": held.size,
+               "val_positives": int(truth.sum()), "train_frames": data.size, "train_positives": positives,
+               "train_loss": result.epoch_losses[-1]}  # fmt: skip
+    description = (
+        "Success classifier M_R(o | T) (the policy prior's network with one logit, "
+        f"{settings.size} size: {settings.channels} planes, one-hot of {len(tasks)} tasks): one 84x84 RGB "
+        f"frame -> success if its probability exceeds {threshold:.2f}. Data: {data.size} frames "
+        f"({positives} successful) of {len(train)} {' and '.join(settings.sources)} episodes on "
+        f"{len(tasks)} tasks (the paper: 50k frames), labelled by Meta-World's success flag; the "
+        f"threshold minimises FP + FN rate on {held.size} held-out frames ({len(val)} episodes): "
+        f"FP {fp:.1%}, FN {fn:.1%} there (the paper: 1.7% / 9.9%). "
+        f"Training: AdamW lr {settings.lr:g}, weight decay {settings.weight_decay:g}, cosine schedule, "
+        f"grad clip {settings.grad_clip:g}, batch {settings.batch_size}, {settings.epochs} epochs "
+        f"({result.total_steps} steps), positives weighted x{pos_weight:.1f}, random shift {settings.shift} px, "
+        f"{'bf16 autocast' if settings.bf16 else 'fp32'}, {result.wall_s / 60:.1f} min on {settings.device}. "
+        f"Quality: evaluate_prior with {settings.eval_episodes} expert and {settings.eval_episodes} random "
+        "episodes per task (new layouts). Metrics: pooled_* = over all tasks' frames together, mean_* = "
+        "averaged over the tasks, val_* = on the held-out episodes at the chosen threshold "
+        "(priorzoo/distill/success.py)."
+    )
+    config = {
+        "kind": "success", "name": "classifier", "arch": {**arch, "threshold": threshold}, "tasks": tasks,
+        "train_command": chain(manifest["command"], command("success", settings)),
+        "metrics": finite(metrics), "description": description,
+        "training": {**settings.training_record(), "steps": result.total_steps, "wall_s": round(result.wall_s, 1),
+                     "pos_weight": pos_weight, "epoch_losses": result.epoch_losses},
+    }  # fmt: skip
+    ship(settings.out, model, config)
+    rows = quality_rows(f"success=classifier@{settings.out}", tasks, settings, progress)
+    if rows:
+        means, config["task_metrics"] = quality_metrics(rows, QUALITY_COLUMNS)
+        counts = pooled_counts(rows)
+        config["metrics"].update(means, **finite({k: counts[k] for k in ("pooled_fp_rate", "pooled_fn_rate")}))
+    return ship(settings.out, model, config)
+
+
+def pooled_counts(rows: list[dict]) -> dict:
+    """FP and FN rates over the frames of all tasks together (evaluate_prior rows), with the counts."""
+    counts = {c: int(sum(r[c] for r in rows)) for c in ("false_pos", "negatives", "false_neg", "positives")}
+    counts["pooled_fp_rate"] = counts["false_pos"] / counts["negatives"] if counts["negatives"] else float("nan")
+    counts["pooled_fn_rate"] = counts["false_neg"] / counts["positives"] if counts["positives"] else float("nan")
+    return counts

@@ -1,0 +1,100 @@
+"""Priors learned here from rendered data (priorzoo.distill), loaded from checkpoint folders.
+
+- `policy=distilled@PATH`: the distilled policy M_pi(o | T), frames -> actions (tanh);
+  also the base of the degraded versions, e.g. `policy=discretized-20:distilled@PATH`;
+- `success=classifier@PATH`: the success classifier M_R(o | T), success when its probability
+  exceeds the threshold chosen on held-out data (the checkpoint's `arch.threshold`);
+- `value=vip-indomain@PATH`: -||phi(o) - phi(g)|| with an in-domain VIP encoder phi and the
+  episode's goal image (GoalImageValue).
+
+PATH is a checkpoint folder (priorzoo.checkpoint) or `hf:ORG/NAME@REV`; weights load strictly.
+The networks read one 84x84 RGB frame; the task one-hot of the first two follows the order of
+the checkpoint's `tasks`, and a task it was not trained for is refused.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from priorzoo.distill.nets import IMAGE_SIZE, network_of
+from priorzoo.errors import UsageError
+from priorzoo.priors.base import Obs, PolicyPrior, SuccessPrior
+from priorzoo.priors.registry import register_prior
+from priorzoo.priors.vip import GoalImageValue
+from priorzoo.tasks import Task
+
+
+def frames_tensor(obs: Obs, who: str) -> torch.Tensor:
+    frames = np.asarray(obs["frame"], dtype=np.uint8)
+    if frames.shape[-2:] != (IMAGE_SIZE, IMAGE_SIZE):
+        raise UsageError(f"{who} reads {IMAGE_SIZE}x{IMAGE_SIZE} frames, got {frames.shape[-2]}x{frames.shape[-1]}")
+    return torch.as_tensor(np.ascontiguousarray(frames))
+
+
+def load_checkpoint(source: Path, kind: str, name: str) -> tuple[torch.nn.Module, dict]:
+    # imported here: priorzoo.checkpoint imports priorzoo.priors, which imports this module
+    from priorzoo.checkpoint import load_prior_checkpoint
+
+    return load_prior_checkpoint(source, kind, name, network_of)
+
+
+class TaskConditionedPrior:
+    """Loads a task-conditioned network and remembers this task's one-hot index."""
+
+    def load(self, source: Path, kind: str, name: str, task: Task) -> dict:
+        from priorzoo.checkpoint import require_task
+
+        self.net, config = load_checkpoint(source, kind, name)
+        self.spec_name = f"{kind}={name}"
+        require_task(config, task.name, f"checkpoint '{source}'")
+        self.task_id = config["tasks"].index(task.name)
+        return config
+
+    def outputs(self, obs: Obs) -> torch.Tensor:
+        frames = frames_tensor(obs, self.spec_name)
+        with torch.no_grad():
+            return self.net(frames, torch.full((len(frames),), self.task_id)).float()
+
+
+@register_prior(
+    "policy", "distilled", "a policy distilled from task videos labelled by an inverse dynamics model "
+    "(priorzoo distill policy)", checkpoint=True, needs={"frame"},
+)  # fmt: skip
+class DistilledPolicy(TaskConditionedPrior, PolicyPrior):
+    def __init__(self, task: Task, seed: int, source: Path) -> None:
+        super().__init__(task, seed)
+        self.load(source, "policy", "distilled", task)
+
+    def __call__(self, obs: Obs) -> np.ndarray:
+        return torch.tanh(self.outputs(obs)).numpy()
+
+
+@register_prior(
+    "success", "classifier", "a success classifier on frames, trained on ground-truth success "
+    "(priorzoo distill success)", checkpoint=True, needs={"frame"},
+)  # fmt: skip
+class ClassifierSuccess(TaskConditionedPrior, SuccessPrior):
+    def __init__(self, task: Task, seed: int, source: Path) -> None:
+        super().__init__(task, seed)
+        self.threshold = float(self.load(source, "success", "classifier", task)["arch"]["threshold"])
+
+    def __call__(self, obs: Obs) -> np.ndarray:
+        return (torch.sigmoid(self.outputs(obs)[:, 0]) > self.threshold).numpy().astype(np.float32)
+
+
+@register_prior(
+    "value", "vip-indomain", "in-domain VIP goal distance -||phi(o)-phi(g)|| (a small encoder trained "
+    "here, priorzoo distill vip), g = the scripted expert's first success frame", checkpoint=True, needs={"frame"},
+)  # fmt: skip
+class InDomainVIPValue(GoalImageValue):
+    def __init__(self, task: Task, seed: int, source: Path) -> None:
+        encoder, _ = load_checkpoint(source, "value", "vip-indomain")
+        super().__init__(task, seed, encoder)
+
+    def begin_episode(self, env, episode_seed: int) -> None:
+        if env.renders and env.image_size != IMAGE_SIZE:
+            raise UsageError(f"value=vip-indomain reads {IMAGE_SIZE}x{IMAGE_SIZE} frames; the env renders {env.image_size}")
+        super().begin_episode(env, episode_seed)

@@ -1,0 +1,495 @@
+"""The benchmark harness: suites, the results store, kill/resume of a whole bench, locks, the
+Ray executor and `priorzoo figures`. The benches run a tiny suite (1 task x 3 variants x 1 seed,
+1000 frames, hyperparameters set by the suite's `train` table) through the real CLI."""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from conftest import ROOT, popen_cli, run_cli, subprocess_env
+from priorzoo.bench.executors import execute, ray_runtime_env
+from priorzoo.bench.store import RESULT_COLUMNS, collect, is_finished, write_bench_report, write_results
+from priorzoo.bench.suite import SCALES, available_suites, expand, load_suite
+from priorzoo.errors import UsageError
+from priorzoo.tasks import PAPER_TASKS
+
+FRAMES, EVAL_EVERY = 1000, 500
+EVAL_FRAMES = [0, 500, 1000]
+TRAIN = 'num_seed_frames = 250\nbatch_size = 32\nhidden_dim = 32\nreplay_capacity = 20000\n'
+VARIANTS = {  # name -> the TOML lines of its table
+    "FAC": "",
+    "no policy prior": 'priors = ["policy=none"]\n',
+    "DrQ-v2 (dense)": 'method = "drqv2"\n',
+}
+# what each variant's priors resolve to (the suite's [defaults] sets value=goal-distance)
+EXPECTED = {
+    "FAC": ("fac", "discretized", "goal-distance", "env"),
+    "no policy prior": ("fac", "none", "goal-distance", "env"),
+    "DrQ-v2 (dense)": ("drqv2", "none", "none", "none"),
+}
+
+
+def suite_toml(name: str = "tiny", variants: dict[str, str] = VARIANTS, tasks=("drawer-close",), seeds: int = 1,
+               defaults=("value=goal-distance",), train: str = TRAIN) -> str:  # fmt: skip
+    scale = (f"obs = \"state\"\nframes = {FRAMES}\nseeds = {seeds}\ntasks = {json.dumps(list(tasks))}\n"
+             f"eval_every = {EVAL_EVERY}\neval_episodes = 2\n")  # fmt: skip
+    text = f'name = "{name}"\ndescription = "harness test"\n'
+    for s in ("paper", "cpu"):
+        text += f"[scales.{s}]\n{scale}[scales.{s}.train]\n{train}"
+    text += f"[defaults]\npriors = {json.dumps(list(defaults))}\n"
+    for v, body in variants.items():
+        text += f'[[variants]]\nname = "{v}"\n{body}'
+    return text
+
+
+@pytest.fixture(scope="module")
+def suites(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("suites")
+    (d / "tiny.toml").write_text(suite_toml())
+    # the same suite (same name, same first two variants): the same run directories and run_ids
+    (d / "tiny2.toml").write_text(suite_toml(variants={k: VARIANTS[k] for k in list(VARIANTS)[:2]}))
+    return {"tiny": d / "tiny.toml", "tiny2": d / "tiny2.toml"}
+
+
+def bench_args(suite: Path, out: Path, *extra: str) -> list[str]:
+    return ["bench", str(suite), "--out", str(out), "--workers", "2", "--scale", "cpu", *extra]
+
+
+def read_results(path: Path) -> pd.DataFrame:
+    return pd.read_csv(path, dtype={"run_id": str, "sources": str})  # a run_id may be all digits
+
+
+def comparable(df: pd.DataFrame) -> pd.DataFrame:
+    """Everything but the wall time (which differs between two benches of the same runs)."""
+    return df.drop(columns="wall_time").sort_values(["variant", "seed", "frame"], ignore_index=True)
+
+
+@pytest.fixture(scope="module")
+def reference(suites, tmp_path_factory) -> Path:
+    """An uninterrupted bench of the tiny suite (3 runs, 2 workers), through the real CLI."""
+    out = tmp_path_factory.mktemp("ref") / "bench"
+    res = run_cli(*bench_args(suites["tiny"], out), timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "3 runs, 0 already finished, 3 to run" in res.stdout, res.stdout
+    return out
+
+
+def one_line_error(e: pytest.ExceptionInfo, *words: str) -> str:
+    msg = str(e.value)
+    assert "\n" not in msg, msg
+    for w in words:
+        assert w in msg, msg
+    return msg
+
+
+def assert_cli_usage_error(res: subprocess.CompletedProcess, *words: str) -> str:
+    assert res.returncode == 2, (res.returncode, res.stderr[-2000:])
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr[-2000:]
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+# ---------------------------------------------------------------------------------- suites
+
+
+@pytest.mark.parametrize("name", [n for n in available_suites() if n != "fig5"])
+@pytest.mark.parametrize("scale", SCALES)
+def test_shipped_suite_expands(name, scale):
+    suite = load_suite(name)
+    sc = suite.scales[scale]
+    runs = expand(suite, scale)
+    assert len(runs) == len(sc.tasks) * len(suite.variants) * sc.seeds > 0
+    assert {r.task for r in runs} == set(sc.tasks)
+    assert len({r.directory(Path("o")) for r in runs}) == len(runs)  # one directory per run
+    for r in runs:
+        assert (r.config.obs, r.config.frames, r.config.eval_every_frames) == (sc.obs, sc.frames, sc.eval_every)
+        assert set(r.config.priors) == {"policy", "value", "success"}
+    assert (scale == "paper") == all(r.config.obs == "pixels" for r in runs)
+
+
+def test_fig5_needs_its_oracles(tmp_path, monkeypatch):
+    """fig5's oracle variant reads reports/oracles/<task>: without it a clean one-line error;
+    with it (empty folders are enough to expand; training would load them) one oracle per task."""
+    monkeypatch.chdir(tmp_path)
+    suite = load_suite("fig5")
+    for scale in SCALES:
+        with pytest.raises(UsageError) as e:
+            expand(suite, scale)
+        one_line_error(e, f"reports/oracles/{suite.scales[scale].tasks[0]}", "not found")
+    for task in PAPER_TASKS:
+        (tmp_path / "reports" / "oracles" / task).mkdir(parents=True)
+    for scale in SCALES:
+        runs = expand(suite, scale)
+        sc = suite.scales[scale]
+        assert len(runs) == len(sc.tasks) * 5 * sc.seeds
+        oracle = [r for r in runs if r.variant == "oracle value"]
+        assert {r.task: r.config.priors["value"] for r in oracle} == \
+            {t: f"value=oracle@reports/oracles/{t}" for t in sc.tasks}  # fmt: skip
+        others = [r for r in runs if r.variant != "oracle value"]
+        assert {r.config.priors["value"] for r in others} == {"value=goal-distance"}  # the suite's [defaults]
+
+
+PRECEDENCE = suite_toml(defaults=("value=goal-distance", "policy=discretized-20"), variants={
+    "FAC": "",
+    "own policy": 'priors = ["policy=none"]\n',
+    "own value": 'priors = ["value=none"]\nalpha = 10.0\n',
+    "dense": 'method = "drqv2"\n',
+    "success only": 'method = "drqv2-success"\n',
+}, tasks=("drawer-close", "drawer-open"), seeds=2)  # fmt: skip
+
+
+def priors_of(runs, variant: str) -> dict[str, str]:
+    found = {tuple(sorted(r.config.priors.items())) for r in runs if r.variant == variant}
+    assert len(found) == 1, found  # the same for every task and seed
+    return dict(found.pop())
+
+
+def test_priors_precedence(tmp_path):
+    """method defaults < suite [defaults] < --prior < the variant's own; baselines keep theirs."""
+    path = tmp_path / "p.toml"
+    path.write_text(PRECEDENCE)
+    suite = load_suite(str(path))
+    plain = expand(suite, "cpu")
+    assert len(plain) == 2 * 5 * 2
+    assert priors_of(plain, "FAC") == {"policy": "policy=discretized-20",  # suite over method default
+                                       "value": "value=goal-distance",  # suite over method default (none)
+                                       "success": "success=env"}  # method default: not named anywhere
+    over = expand(suite, "cpu", ("policy=discretized-50", "success=noisy-1.7-9.9"))
+    assert priors_of(over, "FAC") == {"policy": "policy=discretized-50", "value": "value=goal-distance",
+                                      "success": "success=noisy-1.7-9.9"}  # fmt: skip
+    assert priors_of(over, "own policy") == {"policy": "policy=none", "value": "value=goal-distance",
+                                             "success": "success=noisy-1.7-9.9"}  # fmt: skip
+    assert priors_of(over, "own value") == {"policy": "policy=discretized-50", "value": "value=none",
+                                            "success": "success=noisy-1.7-9.9"}  # fmt: skip
+    for runs in (plain, over):  # neither the suite's defaults nor --prior reach the baselines
+        assert priors_of(runs, "dense") == {"policy": "policy=none", "value": "value=none", "success": "success=none"}
+        assert priors_of(runs, "success only") == {"policy": "policy=none", "value": "value=none",
+                                                   "success": "success=env"}  # fmt: skip
+    by = {r.variant: r.config for r in over if r.seed == 1 and r.task == "drawer-open"}
+    assert by["own policy"].agent.beta == 0.0 and by["FAC"].agent.beta == 1.0
+    assert by["own value"].reward.alpha == 10.0 and by["FAC"].reward.alpha == 100.0
+    assert by["dense"].reward.source == "dense" and by["success only"].reward.alpha == 1.0
+    # the scale's train table reaches every run
+    assert {(r.config.num_seed_frames, r.config.batch_size, r.config.agent.hidden_dim) for r in over} == {(250, 32, 32)}
+
+
+def test_task_substitution(tmp_path):
+    """`{task}` is replaced in the variant's own priors, the suite's defaults and --prior alike."""
+    for where in ("own", "defaults", "user"):
+        for task in ("drawer-close", "drawer-open"):
+            (tmp_path / where / task).mkdir(parents=True)
+    path = tmp_path / "t.toml"
+    own = f'priors = ["value=oracle@{tmp_path}/own/{{task}}"]\n'
+    path.write_text(suite_toml(defaults=(f"value=oracle@{tmp_path}/defaults/{{task}}",),
+                               tasks=("drawer-close", "drawer-open"),
+                               variants={"FAC": "", "own": own, "dense": 'method = "drqv2"\n'}))  # fmt: skip
+    suite = load_suite(str(path))
+    for overrides, fac_source in (((), "defaults"), ((f"value=oracle@{tmp_path}/user/{{task}}",), "user")):
+        runs = expand(suite, "cpu", overrides)
+        for r in runs:
+            source = {"FAC": fac_source, "own": "own"}.get(r.variant)
+            expected = f"value=oracle@{tmp_path}/{source}/{r.task}" if source else "value=none"
+            assert r.config.priors["value"] == expected, (r.label, r.config.priors)
+
+
+def test_run_id_stable(suites, reference):
+    """The run ids of a fresh process are those the bench (another process) used; --frames and
+    --prior overrides a variant does not take keep them, any other config change does not."""
+    suite = load_suite(str(suites["tiny"]))
+    runs = expand(suite, "cpu")
+    for r in runs:
+        assert r.directory(reference).is_dir(), r.directory(reference)
+        assert json.loads((r.directory(reference) / "run.json").read_text())["run_id"] == r.run_id
+    longer = expand(suite, "cpu", frames=5000)
+    assert [r.config.frames for r in longer] == [5000] * 3
+    assert [r.run_id for r in longer] == [r.run_id for r in runs]
+    other = {r.variant: r.run_id for r in expand(suite, "cpu", ("policy=discretized-50",))}
+    ids = {r.variant: r.run_id for r in runs}
+    assert other["FAC"] != ids["FAC"]
+    assert other["no policy prior"] == ids["no policy prior"] and other["DrQ-v2 (dense)"] == ids["DrQ-v2 (dense)"]
+    assert len(set(ids.values())) == 3
+    assert expand(suite, "cpu", seeds=2)[1].run_id != runs[0].run_id  # seed 2
+
+
+def test_unknown_names_are_one_line_errors(suites):
+    with pytest.raises(UsageError) as e:
+        load_suite("fig33")
+    one_line_error(e, "unknown suite 'fig33'", "did you mean 'fig3'", "fac, fig2")
+    with pytest.raises(UsageError) as e:
+        load_suite("/no/such/suite.toml")
+    one_line_error(e, "/no/such/suite.toml", "accepted: fac")
+    suite = load_suite(str(suites["tiny"]))
+    with pytest.raises(UsageError) as e:
+        expand(suite, "papr")
+    one_line_error(e, "scale", "'papr'", "did you mean 'paper'", "cpu, paper")
+    with pytest.raises(UsageError) as e:
+        expand(suite, "cpu", tasks=("drawer-clos",))
+    one_line_error(e, "task 'drawer-clos'", "did you mean 'drawer-close'")
+
+
+def test_suite_mistakes(tmp_path):
+    """Mistakes in a suite file or the bench's options: one line each, no traceback."""
+    cases = {
+        "typo in train": (suite_toml(train="num_seed_frame = 250\n"), "did you mean 'num_seed_frames'"),
+        "frames in train": (suite_toml(train="frames = 250\n"), "train setting"),
+        "variant twice": (suite_toml(variants={"FAC": "", "fac": 'priors = ["policy=none"]\n'}), "'FAC' and 'fac'"),
+        "bad toml": ("name = [", "not valid TOML"),
+        "unknown scale": (suite_toml().replace("[scales.paper", "[scales.gpu"), "'gpu'"),
+        "bad key": (suite_toml(variants={"FAC": 'prior = ["policy=none"]\n'}), "malformed"),
+        "bad method": (suite_toml(variants={"FAC": 'method = "drqv3"\n'}), "did you mean 'drqv2'"),
+    }
+    for name, (text, words) in cases.items():
+        path = tmp_path / f"{name.replace(' ', '-')}.toml"
+        path.write_text(text)
+        with pytest.raises(UsageError) as e:
+            expand(load_suite(str(path)), "cpu")
+        one_line_error(e, words)
+    suite = load_suite("fig3")
+    for kwargs, words in (({"overrides": ("policy=expert", "policy=none")}, "twice"),
+                          ({"overrides": ("polcy=expert",)}, "did you mean 'policy'"),
+                          ({"frames": 0}, "--frames must be positive"), ({"seeds": 0}, "--seeds")):  # fmt: skip
+        with pytest.raises(UsageError) as e:
+            expand(suite, "cpu", **kwargs)
+        one_line_error(e, words)
+    runs = expand(suite, "cpu", tasks=("drawer-open", "drawer-open", "door-open"))  # a task named twice runs once
+    assert len(runs) == len({r.label for r in runs}) == 2 * 4 * 2
+
+
+def test_bench_cli_usage_error():
+    res = run_cli("bench", "fig33", "--dry-run", timeout=120)
+    assert_cli_usage_error(res, "unknown suite 'fig33'", "did you mean 'fig3'")
+
+
+# ---------------------------------------------------------------------------------- the store
+
+
+def test_collect_builds_the_tidy_table(suites, reference):
+    table = read_results(reference / "results.csv")
+    assert list(table.columns) == RESULT_COLUMNS
+    pd.testing.assert_frame_equal(table, collect(reference).astype({"run_id": str}), check_dtype=False)
+    runs = expand(load_suite(str(suites["tiny"])), "cpu")
+    assert len(table) == len(runs) * len(EVAL_FRAMES)
+    assert not table.duplicated(["run_id", "frame"]).any()
+    for r in runs:
+        d = r.directory(reference)
+        ev = pd.read_csv(d / "eval.csv")
+        cfg = json.loads((d / "config.json").read_text())
+        rows = table[table.run_id == r.run_id].reset_index(drop=True)
+        assert rows.frame.tolist() == ev.frame.tolist() == EVAL_FRAMES
+        for col in ("success_rate", "return", "wall_time"):
+            assert rows[col].tolist() == pytest.approx(ev[col].tolist()), col
+        assert set(rows.suite) == {"tiny"} and set(rows.task) == {"drawer-close"}
+        assert set(rows.variant) == {r.variant} and set(rows.seed) == {1}
+        assert set(rows.obs) == {"state"} == {cfg["obs"]}
+        method, policy, value, success = EXPECTED[r.variant]
+        assert (set(rows.method), set(rows.policy), set(rows.value), set(rows.success)) == \
+            ({method}, {policy}, {value}, {success})  # fmt: skip
+        assert set(rows.sources) == {"{}"}  # no checkpoint-backed prior
+        assert d.name == f"seed1-{r.run_id}"
+    assert (reference / "report" / "README.md").is_file()
+
+
+def test_rerun_of_a_finished_bench_runs_nothing(suites, reference):
+    runs = expand(load_suite(str(suites["tiny"])), "cpu")
+    assert all(is_finished(r, r.directory(reference)) for r in runs)
+    files = sorted(p for p in (reference / "runs").rglob("*") if p.is_file())
+    stamps = {p: p.stat().st_mtime_ns for p in files}
+    before = (reference / "results.csv").read_text()
+    log = []
+    assert execute(runs, reference, workers=2, log=log.append) == 0
+    assert len(log) == 1 and "3 runs, 3 already finished, 0 to run" in log[0], log
+    assert {p: p.stat().st_mtime_ns for p in files} == stamps  # no run directory was touched
+    assert sorted(p for p in (reference / "runs").rglob("*") if p.is_file()) == files
+    assert (reference / "results.csv").read_text() == before
+
+
+def test_results_leave_out_superseded_configs(suites, reference, tmp_path):
+    """A bench re-run with another configuration of a run (e.g. another --prior) keeps the old
+    directory on disk, but results.csv (and the report) must show the current one only."""
+    out = tmp_path / "out"
+    shutil.copytree(reference / "runs", out / "runs")
+    runs = expand(load_suite(str(suites["tiny"])), "cpu")
+    fac = next(r for r in runs if r.variant == "FAC").directory(out)
+    stale = fac.with_name("seed1-0a0b0c0d0e")
+    shutil.copytree(fac, stale)
+    meta = json.loads((stale / "run.json").read_text())
+    (stale / "run.json").write_text(json.dumps({**meta, "run_id": "0a0b0c0d0e"}))
+    cfg = json.loads((stale / "config.json").read_text())
+    (stale / "config.json").write_text(json.dumps({**cfg, "priors": {**cfg["priors"], "policy": "policy=expert"}}))
+    assert len(collect(out)) == 4 * len(EVAL_FRAMES)  # every directory, without the current runs
+    table = read_results(write_results(out, runs))
+    assert "0a0b0c0d0e" not in set(table.run_id) and not table.duplicated(["variant", "seed", "frame"]).any()
+    pd.testing.assert_frame_equal(table, read_results(reference / "results.csv"))
+
+
+# ---------------------------------------------------------------------------------- never lose results
+
+
+def run_dirs(out: Path) -> list[Path]:
+    return [p.parent for p in (out / "runs").glob("**/run.json")]
+
+
+def last_eval(d: Path) -> int:
+    try:
+        ev = pd.read_csv(d / "eval.csv")
+    except (FileNotFoundError, pd.errors.EmptyDataError):
+        return -1
+    return int(ev.frame.max()) if len(ev) else -1
+
+
+def wait_unlocked(dirs: list[Path], timeout: float = 30) -> None:
+    """Until no process holds a lock on these directories (SIGKILLed workers are gone)."""
+    deadline = time.time() + timeout
+    for d in dirs:
+        while True:
+            fd = os.open(d / ".lock", os.O_RDWR | os.O_CREAT)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                fcntl.flock(fd, fcntl.LOCK_UN)
+                break
+            except BlockingIOError:
+                assert time.time() < deadline, f"{d} still locked"
+                time.sleep(0.1)
+            finally:
+                os.close(fd)
+
+
+def test_sigkilled_bench_resumes_to_the_same_results(suites, reference, tmp_path):
+    """SIGKILL a whole bench (its workers too) with one run finished and another mid-way, re-run
+    it: every run finishes and results.csv is what an uninterrupted bench writes, with no row
+    counted twice. While it runs, a second bench on the same --out is refused."""
+    out = tmp_path / "bench"
+    args = bench_args(suites["tiny"], out)
+    with open(tmp_path / "stdout", "w") as so, open(tmp_path / "stderr", "w") as se:
+        proc = subprocess.Popen([sys.executable, "-m", "priorzoo.cli", *args], cwd=ROOT, env=subprocess_env(),
+                                stdout=so, stderr=se, start_new_session=True)  # fmt: skip
+    refused, killed_at = None, None
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            assert proc.poll() is None, "the bench ended before it could be killed: " + \
+                (tmp_path / "stderr").read_text()[-2000:]  # fmt: skip
+            if (out / "results.csv").exists():  # valid at any moment
+                assert list(read_results(out / "results.csv").columns) == RESULT_COLUMNS
+            if refused is None and (out / ".lock").exists() and (out / ".lock").read_text().strip() == str(proc.pid):
+                refused = run_cli(*args, timeout=120)  # 4. a second bench on the same --out
+            frames = [last_eval(d) for d in run_dirs(out)]
+            if FRAMES in frames and any(0 < f < FRAMES for f in frames):
+                time.sleep(0.5)  # into the next episode, past the mid-way checkpoint
+                os.killpg(proc.pid, signal.SIGKILL)
+                killed_at = frames
+                break
+            time.sleep(0.1)
+        assert killed_at is not None, "no moment with one run finished and another mid-way"
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+    assert refused is not None, "the bench never wrote its pid into OUT/.lock"
+    assert_cli_usage_error(refused, f"another bench (pid {proc.pid})", str(out))
+    wait_unlocked(run_dirs(out))  # the killed workers' locks are gone with them
+
+    frames = [last_eval(d) for d in run_dirs(out)]
+    assert frames.count(FRAMES) < 3, f"every run had finished already: {frames}"
+    kept = read_results(out / "results.csv")  # what the killed bench left: valid, and kept below
+    assert len(kept) >= len(EVAL_FRAMES)
+
+    res = run_cli(*args, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    m = re.search(r"3 runs, (\d) already finished, (\d) to run", res.stdout)
+    assert m and int(m.group(1)) >= 1 and int(m.group(2)) >= 1, res.stdout
+    runs = expand(load_suite(str(suites["tiny"])), "cpu")
+    assert all(is_finished(r, r.directory(out)) for r in runs)
+    table = read_results(out / "results.csv")
+    assert len(table) == len(runs) * len(EVAL_FRAMES) and not table.duplicated(["run_id", "frame"]).any()
+    pd.testing.assert_frame_equal(comparable(table), comparable(read_results(reference / "results.csv")))
+    merged = kept.merge(table, on=["run_id", "frame"], suffixes=("", "_now"))  # the kept rows stay as they were
+    assert len(merged) == len(kept) and (merged.success_rate == merged.success_rate_now).all()
+    assert (merged.wall_time == merged.wall_time_now).all()
+
+
+def test_two_trainers_on_one_run_dir(suites, tmp_path):
+    """A `priorzoo train` holds a run directory; the bench's trainer for that run is refused with
+    a one-line reason naming it, and the bench counts the run as failed (it neither stops nor
+    waits for every other run and then raises)."""
+    runs = expand(load_suite(str(suites["tiny"])), "cpu")[:1]
+    d = runs[0].directory(tmp_path)
+    first = popen_cli("train", "--task", "drawer-close", "--obs", "state", "--frames", "100000",
+                      "--eval-every", "50000", "--eval-episodes", "1", "--out", str(d))  # fmt: skip
+    log = []
+    try:
+        deadline = time.time() + 120
+        while not ((d / ".lock").exists() and (d / ".lock").read_text().strip() == str(first.pid)):
+            assert first.poll() is None and time.time() < deadline, first.communicate()[1][-2000:]
+            time.sleep(0.1)
+        assert execute(runs, tmp_path, workers=1, log=log.append) == 1
+        assert first.poll() is None  # still training: the refusal was the lock's
+    finally:
+        first.kill()
+        first.communicate(timeout=60)
+    failed = [m for m in log if "FAILED" in m]
+    assert len(failed) == 1 and "\n" not in failed[0], log
+    assert f"another training run (pid {first.pid}) is using '{d}'" in failed[0], failed[0]
+    assert not (d / "run.json").exists()  # the refused run did not label the other trainer's results
+    table = read_results(tmp_path / "results.csv")  # there from the start: a valid (empty) table
+    assert list(table.columns) == RESULT_COLUMNS and table.empty
+
+
+# ---------------------------------------------------------------------------------- Ray
+
+
+def test_ray_runtime_env(monkeypatch):
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    env = ray_runtime_env()["env_vars"]
+    assert env["MUJOCO_GL"] == "osmesa"
+    assert env["PYTHONPATH"].split(os.pathsep)[0] == str(ROOT)  # this checkout first on the workers' path
+
+
+def test_ray_executor_writes_the_same_store(suites, reference, tmp_path):
+    pytest.importorskip("ray")
+    out = tmp_path / "ray"
+    res = run_cli(*bench_args(suites["tiny2"], out, "--executor", "ray"), timeout=420,
+                  env={"RAY_USAGE_STATS_ENABLED": "0"})  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "2 runs, 0 already finished, 2 to run (ray" in res.stdout, res.stdout
+    table = read_results(out / "results.csv")
+    assert list(table.columns) == RESULT_COLUMNS and len(table) == 2 * len(EVAL_FRAMES)
+    ref = read_results(reference / "results.csv")
+    pd.testing.assert_frame_equal(comparable(table), comparable(ref[ref.variant.isin(table.variant)]))
+    for r in expand(load_suite(str(suites["tiny2"])), "cpu"):
+        assert json.loads((r.directory(out) / "run.json").read_text())["run_id"] == r.run_id
+        assert (r.directory(out) / "checkpoint.pt").is_file()
+
+
+# ---------------------------------------------------------------------------------- figures
+
+
+def test_figures_writes_the_report(reference, tmp_path):
+    out = tmp_path / "fig"
+    res = run_cli("figures", str(reference), "--out", str(out), timeout=180)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert f"report: {out / 'README.md'}" in res.stdout
+    for name in ("README.md", "curves.png", "curves.pdf", "frames_to_threshold.md", "frames_to_threshold.csv",
+                 "final_success.md", "final_success.csv", "aggregates.md", "improvement.md"):  # fmt: skip
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    readme = (out / "README.md").read_text()
+    assert "curves.png" in readme and all(v in readme for v in VARIANTS)
+    assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (tmp_path / "nothing").mkdir()
+    with pytest.raises(UsageError) as e:  # the same path as the CLI's, without another process
+        write_bench_report(tmp_path / "nothing", out=out)
+    one_line_error(e, "no results.csv", "nothing")

@@ -1,0 +1,238 @@
+"""The learned-prior pipelines (priorzoo.distill) end to end on tiny data, and the shipped checkpoints."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import ROOT, subprocess_env
+from priorzoo.checkpoint import check_cards, find_checkpoints, read_config
+from priorzoo.distill.data import EpisodeRecord, load_episodes, split_episodes
+from priorzoo.distill.idm import IDMSettings, PairBatches, action_errors, idm_loss, label_actions, load_idm, run_idm
+from priorzoo.distill.indomain_vip import VIPSettings, run_vip, vip_loss
+from priorzoo.distill.nets import GoalEmbedding, InverseDynamics
+from priorzoo.distill.policy import PolicySettings, run_policy
+from priorzoo.distill.report import LEARNED
+from priorzoo.distill.success import SuccessSettings, choose_threshold, run_success
+from priorzoo.distill.training import FitSettings, fit
+from priorzoo.distill.videos import load_videos
+from priorzoo.errors import UsageError
+from priorzoo.priors import build_prior
+from priorzoo.tasks import get_task
+
+TASKS = ("drawer-close", "button-press-topdown")
+TINY = dict(epochs=1, val_fraction=0.5)  # one step each: the pipelines, not the learning
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory) -> Path:
+    """2 tasks x (2 noisy-expert + 1 random) episodes, rendered in a process of their own (one GL
+    context per process)."""
+    out = tmp_path_factory.mktemp("distill") / "data"
+    cmd = [sys.executable, "-m", "priorzoo.distill.cli", "data", "--out", str(out), "--tasks", ",".join(TASKS),
+           "--noisy", "2", "--random", "1"]  # fmt: skip
+    done = subprocess.run(cmd, cwd=ROOT, env=subprocess_env(), capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny_idm(tiny_data, tmp_path_factory) -> Path:
+    base = tmp_path_factory.mktemp("idm")
+    return run_idm(IDMSettings(data=tiny_data, out=base / "idm", work=base / "work", **TINY), progress=False)
+
+
+def test_data_layout_and_determinism(tiny_data):
+    episodes = load_episodes(tiny_data)
+    assert [(e.task, e.source, e.index) for e in episodes] == [
+        (t, s, i) for t in TASKS for s, n in (("noisy", 2), ("random", 1)) for i in range(n)]  # fmt: skip
+    for ep in episodes:
+        assert ep.frames.dtype == np.uint8 and ep.frames.shape == (ep.steps + 1, 3, 84, 84)
+        assert ep.states.shape == (ep.steps + 1, 39) and ep.actions.shape == (ep.steps, 4)
+        assert ep.success.shape == (ep.steps + 1,) and np.abs(ep.actions).max() <= 1
+        assert ep.steps == -(-get_task(ep.task).horizon // 2)
+    assert any(ep.success.max() > 0.5 for ep in episodes if ep.source == "noisy")
+    manifest = json.loads((tiny_data / "data.json").read_text())
+    assert manifest["command"].startswith("priorzoo distill data ") and manifest["noisy"] == 2
+    train, val = split_episodes(episodes, 0.5)
+    assert {(e.task, e.source) for e in val} == {(t, "noisy") for t in TASKS}  # a lone random episode stays in train
+    # the same settings again: nothing to do; other settings in the same folder are refused
+    from priorzoo.distill.data import DataSettings, render_dataset
+
+    render_dataset(DataSettings(out=tiny_data, tasks=TASKS, noisy=2, random=1), progress=False)
+    with pytest.raises(UsageError, match="other settings"):
+        render_dataset(DataSettings(out=tiny_data, tasks=TASKS, noisy=2, random=1, noise=0.1), progress=False)
+
+
+def test_idm_checkpoint(tiny_idm):
+    model, config = load_idm(tiny_idm)
+    assert isinstance(model, InverseDynamics) and config["tasks"] == list(TASKS)
+    assert {"val_mse", "val_chance_mse", "val_mae_gripper"} <= set(config["metrics"])
+    cmd = config["train_command"]
+    assert cmd.startswith("priorzoo distill data ") and " && priorzoo distill idm " in cmd and "--epochs 1" in cmd
+    assert sorted(p.name for p in tiny_idm.iterdir()) == ["README.md", "config.json", "model.safetensors"]
+
+
+def test_policy_success_vip_load_through_the_registry(tiny_data, tiny_idm, tmp_path, render_env, monkeypatch):
+    monkeypatch.setenv("PRIORZOO_CACHE", str(tmp_path / "cache"))
+    policy = run_policy(PolicySettings(videos=tiny_data, idm=tiny_idm, out=tmp_path / "pol", work=tmp_path / "w1",
+                                       eval_episodes=0, **TINY), progress=False)  # fmt: skip
+    success = run_success(SuccessSettings(data=tiny_data, out=tmp_path / "suc", work=tmp_path / "w2",
+                                          eval_episodes=0, **TINY), progress=False)  # fmt: skip
+    vip = run_vip(VIPSettings(videos=tiny_data, out=tmp_path / "vip", work=tmp_path / "w3", eval_episodes=0, **TINY),
+                  progress=False)  # fmt: skip
+    task = get_task("drawer-close")
+    frames = load_episodes(tiny_data, tasks=["drawer-close"])[0].frames[:5]
+    obs = {"frame": frames, "state": np.zeros((5, 39), np.float32), "success": np.zeros(5, np.float32)}
+    for spec in (f"policy=distilled@{policy}", f"policy=discretized-20:distilled@{policy}"):
+        actions = build_prior(spec, task, seed=0)(obs)
+        assert actions.shape == (5, 4) and actions.dtype == np.float32 and np.abs(actions).max() <= 1
+    flags = build_prior(f"success=classifier@{success}", task, seed=0)(obs)
+    assert flags.shape == (5,) and set(np.unique(flags)) <= {0.0, 1.0}
+    value = build_prior(f"value=vip-indomain@{vip}", task, seed=0)
+    value.begin_episode(render_env, episode_seed=3)
+    v = value(obs)
+    assert v.shape == (5,) and np.all(v <= 0)
+    for folder, name, step in ((policy, "distilled", "policy"), (success, "classifier", "success"), (vip, "vip-indomain", "vip")):
+        config = read_config(folder)
+        assert config["name"] == name and config["tasks"] == list(TASKS)
+        assert config["train_command"].startswith("priorzoo distill data ") and f" && priorzoo distill {step} " in config["train_command"]
+    assert "priorzoo distill idm " in read_config(policy)["train_command"]  # the labeller's recipe is part of it
+    assert 0 < read_config(success)["arch"]["threshold"] < 1
+    with pytest.raises(UsageError, match="trained for"):
+        build_prior(f"policy=distilled@{policy}", get_task("door-open"), seed=0)
+    with pytest.raises(UsageError, match="not 'distilled'"):
+        build_prior(f"policy=distilled@{tiny_idm}", task, seed=0)
+
+
+def synthetic_episodes(n: int, steps: int, seed: int) -> list[EpisodeRecord]:
+    """A textured image whose colour channel c brightens by 40 * a_c per step (a_3 = 0): an
+    inverse dynamics problem with a known answer."""
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for e in range(n):
+        texture = rng.integers(-30, 31, (3, 84, 84))
+        level = rng.uniform(80, 176, 3)
+        actions, frames = np.zeros((steps, 4), np.float32), []
+        for t in range(steps + 1):
+            frames.append((texture + level[:, None, None]).clip(0, 255).astype(np.uint8))
+            if t < steps:
+                a = rng.uniform(-1, 1, 3)
+                a = np.where((level + 40 * a < 40) | (level + 40 * a > 215), -a, a)  # stay in range
+                actions[t, :3], level = a, level + 40 * a
+        episodes.append(EpisodeRecord("synthetic", "noisy", e, np.stack(frames), np.zeros((steps + 1, 39), np.float32),
+                                      actions, np.zeros(steps + 1, np.float32)))  # fmt: skip
+    return episodes
+
+
+def train_synthetic(work: Path, stop_after: int | None = None) -> tuple[InverseDynamics, object]:
+    torch.manual_seed(0)
+    model = InverseDynamics(8)  # fewer planes than any shipped size: the loop, not the capacity, is tested
+    settings = FitSettings(epochs=6, lr=1e-2, batch_size=32)
+    result = fit(model, PairBatches(synthetic_episodes(8, 32, 0), shift=2), idm_loss, settings, work,
+                 label="synthetic", fingerprint={"test": 1}, stop_after=stop_after, progress=False)  # fmt: skip
+    return model, result
+
+
+def test_idm_learns_a_synthetic_mapping_and_resumes_exactly(tmp_path):
+    model, result = train_synthetic(tmp_path / "a")
+    assert result.finished and result.steps == 48
+    train, val = synthetic_episodes(8, 32, 0), synthetic_episodes(2, 32, 1)
+    truth = np.concatenate([ep.actions for ep in val])
+    chance = float(np.mean((truth - np.concatenate([ep.actions for ep in train]).mean(0)) ** 2))
+    mse = action_errors(np.concatenate([label_actions(model, ep.frames) for ep in val]), truth)["mse"]
+    assert mse < 0.7 * chance, (mse, chance)
+
+    _, partial = train_synthetic(tmp_path / "b", stop_after=20)  # interrupted: 20 of 48 steps, state saved
+    assert not partial.finished and partial.steps == 20
+    resumed, rest = train_synthetic(tmp_path / "b")  # the rerun continues from step 20 ...
+    assert rest.finished and rest.steps == 48 and len(rest.epoch_losses) == 6
+    for (k, a), b in zip(model.state_dict().items(), resumed.state_dict().values()):  # ... to the same weights
+        assert torch.equal(a, b), k
+    assert rest.epoch_losses == result.epoch_losses
+    with pytest.raises(UsageError, match="other settings"):
+        fit(InverseDynamics(8), PairBatches(synthetic_episodes(8, 32, 0), 0), idm_loss,
+            FitSettings(epochs=6, lr=1e-3, batch_size=32), tmp_path / "b", label="x", fingerprint={"test": 1})  # fmt: skip
+
+
+def test_vip_loss_prefers_embeddings_ordered_by_progress():
+    """The VIP objective is lower when distance to the goal shrinks along the video."""
+    model = GoalEmbedding(8, 2)
+    frames = torch.zeros(4 * 16, 3, 84, 84)
+
+    def loss_for(embeddings: torch.Tensor) -> float:
+        model.forward = lambda f: embeddings  # the loss only sees phi's outputs
+        return float(vip_loss(model, frames, gamma=0.98))
+
+    start, goal = torch.tensor([10.0, 0.0]), torch.tensor([0.0, 0.0])
+    t = torch.rand(16, 1) * 9 + 0.5
+    ordered = torch.stack([start.expand(16, 2), goal.expand(16, 2), torch.cat([10 - t, 0 * t], 1), torch.cat([9 - t, 0 * t], 1)], 1)
+    reversed_ = ordered.clone()
+    reversed_[:, 3], reversed_[:, 2] = ordered[:, 2], ordered[:, 3]  # the next frame farther from the goal
+    assert loss_for(ordered.reshape(-1, 2)) < loss_for(reversed_.reshape(-1, 2))
+
+
+def test_threshold_minimises_fp_plus_fn():
+    truth = np.array([0] * 90 + [1] * 10, bool)
+    prob = np.concatenate([np.linspace(0, 0.3, 90), np.linspace(0.6, 0.9, 10)])
+    t = choose_threshold(prob, truth)
+    assert 0.3 <= t < 0.6 and choose_threshold(prob, np.zeros(100, bool)) == 0.5
+
+
+def test_video_folders_png_and_mp4(tmp_path):
+    import cv2
+
+    rng = np.random.default_rng(0)
+    clip = rng.integers(0, 255, (5, 64, 64, 3), dtype=np.uint8)  # RGB, not 84x84: resized on load
+    png = tmp_path / "videos" / "drawer-close" / "v0"
+    png.mkdir(parents=True)
+    for i in (0, 1, 2, 10, 3):  # numeric names sort numerically: 10 comes last
+        cv2.imwrite(str(png / f"{i}.png"), clip[min(i, 4)][..., ::-1])
+    writer = cv2.VideoWriter(str(tmp_path / "videos" / "drawer-close" / "v1.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10, (64, 64))
+    for frame in clip:
+        writer.write(frame[..., ::-1])
+    writer.release()
+    videos = load_videos(tmp_path / "videos")
+    assert [(v.task, v.name, v.frames.shape) for v in videos] == [
+        ("drawer-close", "v0", (5, 3, 84, 84)), ("drawer-close", "v1", (5, 3, 84, 84))]  # fmt: skip
+    want = cv2.resize(clip[4], (84, 84), interpolation=cv2.INTER_AREA).transpose(2, 0, 1)
+    assert np.array_equal(videos[0].frames[-1], want) and videos[0].actions is None
+    (tmp_path / "videos" / "not-a-task").mkdir()
+    with pytest.raises(UsageError, match="unknown task"):
+        load_videos(tmp_path / "videos")
+
+
+SHIPPED = ROOT / "checkpoints"
+
+
+def shipped() -> dict[str, Path]:
+    return {n: f for n, f in find_checkpoints(SHIPPED).items() if (read_config(f)["kind"], read_config(f)["name"]) in LEARNED}
+
+
+@pytest.mark.skipif(not shipped(), reason="no learned checkpoints shipped")
+def test_shipped_checkpoints_load_and_cards_are_current(render_env, tmp_path, monkeypatch):
+    monkeypatch.setenv("PRIORZOO_CACHE", str(tmp_path / "cache"))
+    found = shipped()
+    assert {read_config(f)["name"] for f in found.values()} == {n for _, n in LEARNED}
+    assert sum(p.stat().st_size for f in found.values() for p in f.iterdir()) < 20e6
+    problems = [p for p in check_cards(SHIPPED, ROOT / "model_cards") if any(n in p for n in found)]
+    assert problems == []
+    task = get_task("drawer-close")
+    obs = {"frame": np.zeros((2, 3, 84, 84), np.uint8), "state": np.zeros((2, 39), np.float32),
+           "success": np.zeros(2, np.float32)}  # fmt: skip
+    for name, folder in found.items():
+        config = read_config(folder)
+        assert config["train_command"].count("priorzoo distill") >= 2 and config["metrics"]
+        if config["name"] == "idm":
+            assert isinstance(load_idm(folder)[0], InverseDynamics)
+            continue
+        prior = build_prior(f"{config['kind']}={config['name']}@{folder}", task, seed=0)
+        if config["kind"] == "value":
+            prior.begin_episode(render_env, episode_seed=0)
+        assert np.asarray(prior(obs)).shape[0] == 2
