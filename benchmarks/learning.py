@@ -6,7 +6,9 @@ Runs (2 seeds each): DrQ-v2 with Meta-World's dense reward on drawer-close and
 button-press-topdown; FAC on drawer-open with the discretized scripted expert as policy prior,
 no value prior and the ground-truth 0/1 success prior, at the paper's alpha = 100 and at the
 stabilising alpha = 1. Re-running resumes unfinished runs and skips finished ones. Prints a
-table and writes `summary.md`; commit `*/config.json` and `*/eval.csv` (not replay/ or checkpoints).
+table and writes `summary.md` (with the critic's late Q and loss, and the actor's squared distance
+to the prior: alpha = 100 inflates Q); commit `*/config.json`, `*/eval.csv`, `*/train.csv`
+(not replay/ or checkpoints).
 """
 
 from __future__ import annotations
@@ -52,12 +54,30 @@ def summarize(out: Path) -> pd.DataFrame:
         if not path.exists():
             continue
         ev = pd.read_csv(path)
+        late = pd.read_csv(path.with_name("train.csv")).tail(50)  # the critic's scale at the end
         hit = ev[ev.success_rate >= 0.9]
         rows.append({"run": name(run), "frames": int(ev.frame.max()), "final": ev.success_rate.iloc[-1],
                      "best": ev.success_rate.max(),
                      "first >= 90%": int(hit.frame.iloc[0]) if len(hit) else "not reached",
+                     "Q (last 50 ep.)": round(float(late.q.mean()), 1),
+                     "critic loss": round(float(late.critic_loss.mean()), 1),
+                     "||a - prior||^2": round(float(late.prior_gap.mean()), 3) if run["method"] == "fac" else "-",
                      "wall s": round(float(ev.wall_time.iloc[-1]))})  # fmt: skip
     return pd.DataFrame(rows)
+
+
+def prior_alone(quality: Path = Path("reports/prior_quality/quality.csv")) -> str:
+    """The FAC runs' policy prior measured on its own (benchmarks/prior_quality.py)."""
+    if not quality.exists():
+        return "Policy prior alone: not measured (run benchmarks/prior_quality.py)."
+    q = pd.read_csv(quality)
+    row = q[(q.spec == FAC_PRIORS[0]) & (q.task == "drawer-open")]
+    if row.empty:
+        return f"Policy prior alone: {FAC_PRIORS[0]} not in {quality}."
+    r = row.iloc[0]
+    return (f"The FAC runs' policy prior `{FAC_PRIORS[0]}` executed alone on drawer-open: success "
+            f"{r.success_rate:.0%} over {r.episodes} episodes, mean L2 distance to the expert's action "
+            f"{r.action_l2:.2f} (from `{quality}`).")
 
 
 def main() -> None:
@@ -73,7 +93,8 @@ def main() -> None:
     print(table.to_string(index=False))
     (args.out / "summary.md").write_text(
         "# State configuration learns (eval success, 20 episodes per point)\n\n"
-        f"Command: `python benchmarks/learning.py --workers {args.workers}`\n\n" + table.to_markdown(index=False) + "\n"
+        f"Command: `python benchmarks/learning.py --workers {args.workers}`\n\n" + table.to_markdown(index=False)
+        + "\n\n" + prior_alone() + "\n"
     )
     sys.exit(max(codes))
 
