@@ -53,10 +53,12 @@ FILES = (CONFIG_NAME, WEIGHTS_NAME, CARD_NAME)  # the folder that is uploaded, i
 PICKLE_SUFFIXES = (".bin", ".pt", ".pth", ".pkl", ".pickle", ".ckpt")
 DEFAULT_LICENSE = "mit"
 REQUIRED = ("kind", "name", "arch", "tasks", "train_command", "metrics")
+COMPONENT = "component"  # a network priors are built from (the inverse dynamics model), not a prior
+CHECKPOINT_KINDS = (*KINDS, COMPONENT)
 KIND_WORDS = {"policy": "policy prior M_pi(s|T)", "value": "value prior M_V(s|T)",
-              "success": "success-reward prior M_R(s|T)"}  # fmt: skip
+              "success": "success-reward prior M_R(s|T)", COMPONENT: "building block of priors"}  # fmt: skip
 KIND_OUTPUT = {"policy": "an action in [-1, 1]^4", "value": "a scalar value",
-               "success": "a 0/1 success flag"}  # fmt: skip
+               "success": "a 0/1 success flag", COMPONENT: "what its description says"}  # fmt: skip
 
 
 # ---- config -----------------------------------------------------------------------------------
@@ -72,8 +74,8 @@ def validate_config(config: Any, kind: str | None = None, name: str | None = Non
     missing = [k for k in REQUIRED if k not in config]
     if missing:
         raise UsageError(f"{where}: missing field(s) {', '.join(missing)} (required: {', '.join(REQUIRED)})")
-    if config["kind"] not in KINDS:
-        raise UsageError(f"{where}: kind '{config['kind']}' is not one of {', '.join(KINDS)}")
+    if config["kind"] not in CHECKPOINT_KINDS:
+        raise UsageError(f"{where}: kind '{config['kind']}' is not one of {', '.join(CHECKPOINT_KINDS)}")
     if not isinstance(config["name"], str) or not config["name"]:
         raise UsageError(f"{where}: name must be the provider's name, a non-empty string")
     if not isinstance(config["arch"], dict):
@@ -273,7 +275,8 @@ def check_card(path: Path) -> None:
 
 # ---- model cards ------------------------------------------------------------------------------
 def card_tags(config: dict) -> list[str]:
-    return ["reinforcement-learning", "robotics", "metaworld", "priorzoo", f"{config['kind']}-prior"]
+    kind = config["kind"]
+    return ["reinforcement-learning", "robotics", "metaworld", "priorzoo", kind if kind == COMPONENT else f"{kind}-prior"]
 
 
 def card_data(config: dict):
@@ -317,7 +320,7 @@ def render_card(config: dict) -> str:
         card_data(config).to_yaml().rstrip("\n"),
         "---",
         "",
-        f"# priorzoo {kind} prior `{name}`" + (f" ({repo})" if config.get("hub_repo") else ""),
+        f"# priorzoo {kind}{'' if kind == COMPONENT else ' prior'} `{name}`" + (f" ({repo})" if config.get("hub_repo") else ""),
         "",
         f"A {KIND_WORDS[kind]} for priorzoo (Foundation RL on Meta-World): "
         f"given an observation of task T it returns {KIND_OUTPUT[kind]}. The Foundation Actor-Critic "
@@ -355,10 +358,21 @@ def render_card(config: dict) -> str:
         lines += ["| tasks | metric | value |", "|---|---|---|", *[f"| {t} | {m} | {v:g} |" for t, m, v in rows]]
     else:
         lines += ["Not measured yet."]
+    lines += ["", "Measured by `priorzoo` (see `priorzoo/priors/quality.py` for what each metric means).", ""]
+    if kind != COMPONENT:  # a component is used by the distill pipelines, never named in a spec
+        lines += usage_lines(kind, name, repo, task)
     lines += [
+        "## Files",
         "",
-        "Measured by `priorzoo` (see `priorzoo/priors/quality.py` for what each metric means).",
+        f"- `{CONFIG_NAME}`: kind, provider, architecture, tasks, training command, metrics",
+        f"- `{WEIGHTS_NAME}`: the network's state_dict",
         "",
+    ]
+    return "\n".join(lines)
+
+
+def usage_lines(kind: str, name: str, repo: str, task: str) -> list[str]:
+    return [
         "## Usage",
         "",
         "```bash",
@@ -376,13 +390,7 @@ def render_card(config: dict) -> str:
         "REV is a tag, branch or commit sha (omit `@REV` for `main`); pin a tag or a sha for "
         "reproducible runs. Weights load with safetensors and strict key matching.",
         "",
-        "## Files",
-        "",
-        f"- `{CONFIG_NAME}`: kind, provider, architecture, tasks, training command, metrics",
-        f"- `{WEIGHTS_NAME}`: the network's state_dict",
-        "",
     ]
-    return "\n".join(lines)
 
 
 # ---- shipped checkpoints and their cards ------------------------------------------------------

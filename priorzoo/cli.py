@@ -185,8 +185,10 @@ def figures(
     print(f"report: {write_bench_report(results, out=out or Path('reports') / 'figures')}")
 
 
-from priorzoo.hub_cli import cards, publish, pull  # noqa: E402  (typer commands of their own module)
+from priorzoo.distill.cli import app as distill_app  # noqa: E402  (typer commands of their own modules)
+from priorzoo.hub_cli import cards, publish, pull  # noqa: E402
 
+app.add_typer(distill_app, name="distill")
 app.command()(publish)
 app.command()(pull)
 app.command()(cards)

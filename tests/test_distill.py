@@ -18,7 +18,7 @@ from priorzoo.distill.idm import IDMSettings, PairBatches, action_errors, idm_lo
 from priorzoo.distill.indomain_vip import VIPSettings, run_vip, vip_loss
 from priorzoo.distill.nets import GoalEmbedding, InverseDynamics
 from priorzoo.distill.policy import PolicySettings, run_policy
-from priorzoo.distill.report import LEARNED
+from priorzoo.distill.report import LEARNED, write_quality_report
 from priorzoo.distill.success import SuccessSettings, choose_threshold, run_success
 from priorzoo.distill.training import FitSettings, fit
 from priorzoo.distill.videos import load_videos
@@ -99,16 +99,24 @@ def test_policy_success_vip_load_through_the_registry(tiny_data, tiny_idm, tmp_p
     value.begin_episode(render_env, episode_seed=3)
     v = value(obs)
     assert v.shape == (5,) and np.all(v <= 0)
-    for folder, name, step in ((policy, "distilled", "policy"), (success, "classifier", "success"), (vip, "vip-indomain", "vip")):
+    for folder, name, step in ((policy, "distilled", "policy"), (success, "classifier", "success"),
+                               (vip, "vip-indomain", "vip")):  # fmt: skip
         config = read_config(folder)
         assert config["name"] == name and config["tasks"] == list(TASKS)
-        assert config["train_command"].startswith("priorzoo distill data ") and f" && priorzoo distill {step} " in config["train_command"]
+        cmd = config["train_command"]
+        assert cmd.startswith("priorzoo distill data ") and f" && priorzoo distill {step} " in cmd
     assert "priorzoo distill idm " in read_config(policy)["train_command"]  # the labeller's recipe is part of it
     assert 0 < read_config(success)["arch"]["threshold"] < 1
+    report = write_quality_report(tmp_path, tmp_path / "none.csv", tmp_path / "quality.md").read_text()
+    assert all(f"`{f.name}`" in report for f in (policy, success, vip)) and "priorzoo distill vip " in report
     with pytest.raises(UsageError, match="trained for"):
         build_prior(f"policy=distilled@{policy}", get_task("door-open"), seed=0)
-    with pytest.raises(UsageError, match="not 'distilled'"):
+    with pytest.raises(UsageError, match="not a policy prior"):
         build_prior(f"policy=distilled@{tiny_idm}", task, seed=0)
+    config = read_config(policy)  # weights that do not fit the architecture the config names: refused
+    (policy / "config.json").write_text(json.dumps({**config, "arch": {**config["arch"], "channels": 16}}))
+    with pytest.raises(UsageError, match="does not match its architecture"):
+        build_prior(f"policy=distilled@{policy}", task, seed=0)
 
 
 def synthetic_episodes(n: int, steps: int, seed: int) -> list[EpisodeRecord]:
@@ -156,9 +164,10 @@ def test_idm_learns_a_synthetic_mapping_and_resumes_exactly(tmp_path):
     for (k, a), b in zip(model.state_dict().items(), resumed.state_dict().values()):  # ... to the same weights
         assert torch.equal(a, b), k
     assert rest.epoch_losses == result.epoch_losses
-    with pytest.raises(UsageError, match="other settings"):
+    with pytest.raises(UsageError, match="other settings"):  # another learning rate: not this training
         fit(InverseDynamics(8), PairBatches(synthetic_episodes(8, 32, 0), 0), idm_loss,
-            FitSettings(epochs=6, lr=1e-3, batch_size=32), tmp_path / "b", label="x", fingerprint={"test": 1})  # fmt: skip
+            FitSettings(epochs=6, lr=1e-3, batch_size=32), tmp_path / "b", label="x",
+            fingerprint={"test": 1})  # fmt: skip
 
 
 def test_vip_loss_prefers_embeddings_ordered_by_progress():
@@ -172,7 +181,8 @@ def test_vip_loss_prefers_embeddings_ordered_by_progress():
 
     start, goal = torch.tensor([10.0, 0.0]), torch.tensor([0.0, 0.0])
     t = torch.rand(16, 1) * 9 + 0.5
-    ordered = torch.stack([start.expand(16, 2), goal.expand(16, 2), torch.cat([10 - t, 0 * t], 1), torch.cat([9 - t, 0 * t], 1)], 1)
+    at_t, at_next = torch.cat([10 - t, 0 * t], 1), torch.cat([9 - t, 0 * t], 1)  # one unit closer to the goal
+    ordered = torch.stack([start.expand(16, 2), goal.expand(16, 2), at_t, at_next], 1)
     reversed_ = ordered.clone()
     reversed_[:, 3], reversed_[:, 2] = ordered[:, 2], ordered[:, 3]  # the next frame farther from the goal
     assert loss_for(ordered.reshape(-1, 2)) < loss_for(reversed_.reshape(-1, 2))
@@ -194,7 +204,8 @@ def test_video_folders_png_and_mp4(tmp_path):
     png.mkdir(parents=True)
     for i in (0, 1, 2, 10, 3):  # numeric names sort numerically: 10 comes last
         cv2.imwrite(str(png / f"{i}.png"), clip[min(i, 4)][..., ::-1])
-    writer = cv2.VideoWriter(str(tmp_path / "videos" / "drawer-close" / "v1.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10, (64, 64))
+    mp4 = tmp_path / "videos" / "drawer-close" / "v1.mp4"
+    writer = cv2.VideoWriter(str(mp4), cv2.VideoWriter_fourcc(*"mp4v"), 10, (64, 64))
     for frame in clip:
         writer.write(frame[..., ::-1])
     writer.release()
@@ -212,7 +223,8 @@ SHIPPED = ROOT / "checkpoints"
 
 
 def shipped() -> dict[str, Path]:
-    return {n: f for n, f in find_checkpoints(SHIPPED).items() if (read_config(f)["kind"], read_config(f)["name"]) in LEARNED}
+    configs = {n: (f, read_config(f)) for n, f in find_checkpoints(SHIPPED).items()}
+    return {n: f for n, (f, c) in configs.items() if (c["kind"], c["name"]) in LEARNED}
 
 
 @pytest.mark.skipif(not shipped(), reason="no learned checkpoints shipped")

@@ -18,7 +18,7 @@ from typing import Annotated, Optional
 
 import typer
 
-app = typer.Typer(no_args_is_help=True, pretty_exceptions_enable=False,
+app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
                   help="Train learned priors from rendered rollouts and videos.")
 
 Out = Annotated[Optional[Path], typer.Option(help="checkpoint folder to write")]
@@ -28,7 +28,7 @@ Epochs = Annotated[Optional[int], typer.Option(help="passes over the training sa
 BatchSize = Annotated[Optional[int], typer.Option(help="minibatch size (Table 1: 256)")]
 Lr = Annotated[Optional[float], typer.Option(help="AdamW learning rate, cosine-decayed to 0")]
 WeightDecay = Annotated[Optional[float], typer.Option(help="AdamW weight decay (Table 1: 1e-4)")]
-GradClip = Annotated[Optional[float], typer.Option(help="max gradient norm (Table 1: 1)")]
+GradClip = Annotated[Optional[float], typer.Option(help="max gradient norm (Table 1: 1; 0: no clipping)")]
 Shift = Annotated[Optional[int], typer.Option(help="random-shift augmentation in pixels (0: off)")]
 ValFraction = Annotated[Optional[float], typer.Option(help="fraction of episodes per task held out")]
 Seed = Annotated[Optional[int], typer.Option(help="initialisation, sample order and augmentation")]
@@ -39,7 +39,8 @@ ReportCsv = Annotated[Optional[Path], typer.Option(help="also merge the quality 
 StopAfter = Annotated[Optional[int], typer.Option(help="stop after this many steps (state saved; re-run to continue)")]
 Threads = Annotated[int, typer.Option(help="torch threads")]
 Data = Annotated[Path, typer.Option(help="a data directory of `priorzoo distill data`")]
-Videos = Annotated[Path, typer.Option(help="a video folder (<task>/<id>/000.png... or <task>/<id>.mp4) or a data directory")]
+Videos = Annotated[Path, typer.Option(help="a video folder (<task>/<id>/000.png... or <task>/<id>.mp4) "
+                                            "or a data directory")]
 Sources = Annotated[Optional[str], typer.Option(help="comma-separated episode sources: noisy, random")]
 
 
@@ -99,13 +100,17 @@ def idm(
 
 @app.command()
 def policy(
-    videos: Videos = Path("runs/distill/videos"), idm: Annotated[Optional[Path], typer.Option(help="IDM checkpoint folder")] = None,
-    out: Out = None, work: Work = None, size: Size = None, epochs: Epochs = None, batch_size: BatchSize = None,
+    videos: Videos = Path("runs/distill/videos"),
+    idm: Annotated[Optional[Path], typer.Option(help="IDM checkpoint folder")] = None, out: Out = None,
+    work: Work = None, size: Size = None, epochs: Epochs = None, batch_size: BatchSize = None,
     lr: Lr = None, weight_decay: WeightDecay = None, grad_clip: GradClip = None, shift: Shift = None,
     val_fraction: ValFraction = None, seed: Seed = None, bf16: Bf16 = False, device: Device = None,
-    eval_episodes: EvalEpisodes = None, report_csv: ReportCsv = None, stop_after: StopAfter = None, threads: Threads = 1,
+    eval_episodes: EvalEpisodes = None, report_csv: ReportCsv = None, stop_after: StopAfter = None,
+    threads: Threads = 1,
 ) -> None:  # fmt: skip
-    """Distil the policy prior: label videos with the IDM, regress frames + task one-hot on them (Table 1: lr 5e-4, 300 epochs)."""
+    """Distil the policy prior: IDM pseudo-actions on videos, then frame + task one-hot -> action.
+
+    Table 1: lr 5e-4, 300 epochs."""
     options = dict(locals())  # the options only: taken before any import
     from priorzoo.distill.policy import PolicySettings, run_policy
 
@@ -120,7 +125,8 @@ def success(
     size: Size = None, epochs: Epochs = None, batch_size: BatchSize = None, lr: Lr = None,
     weight_decay: WeightDecay = None, grad_clip: GradClip = None, shift: Shift = None,
     val_fraction: ValFraction = None, seed: Seed = None, bf16: Bf16 = False, device: Device = None,
-    eval_episodes: EvalEpisodes = None, report_csv: ReportCsv = None, stop_after: StopAfter = None, threads: Threads = 1,
+    eval_episodes: EvalEpisodes = None, report_csv: ReportCsv = None, stop_after: StopAfter = None,
+    threads: Threads = 1,
 ) -> None:  # fmt: skip
     """Train the success classifier on frames labelled by ground-truth success; threshold from held-out episodes."""
     options = dict(locals())  # the options only: taken before any import
@@ -153,7 +159,8 @@ def vip(
 @app.command()
 def report(
     checkpoints: Annotated[Path, typer.Option(help="root of the shipped checkpoints")] = Path("checkpoints"),
-    csv: Annotated[Path, typer.Option(help="the quality CSV the pipelines filled (--report-csv)")] = Path("reports/learned_priors/quality.csv"),
+    csv: Annotated[Path, typer.Option(help="the quality CSV the pipelines filled (--report-csv)")] = Path(
+        "reports/learned_priors/quality.csv"),
     out: Annotated[Path, typer.Option(help="Markdown report to write")] = Path("reports/learned_priors/quality.md"),
 ) -> None:  # fmt: skip
     """Write the quality report of the learned checkpoints (commands, data, measured quality)."""

@@ -123,7 +123,8 @@ def check_manifest(out: Path, manifest: dict) -> None:
     _atomic_text(path, json.dumps(manifest, indent=2) + "\n")
 
 
-def _render_task(out: Path, task: Task, todo: Sequence[tuple[str, int]], settings: DataSettings, progress: bool) -> None:
+def _render_task(out: Path, task: Task, todo: Sequence[tuple[str, int]], settings: DataSettings,
+                 progress: bool) -> None:  # fmt: skip
     from priorzoo.envs import MetaWorldEnv
     from priorzoo.priors.quality import rollout
     from priorzoo.priors.registry import build_prior
@@ -168,7 +169,8 @@ def read_manifest(data: Path) -> dict:
     return manifest
 
 
-def load_episodes(data: Path, sources: Iterable[str] = SOURCES, tasks: Iterable[str] | None = None) -> list[EpisodeRecord]:
+def load_episodes(data: Path, sources: Iterable[str] = SOURCES,
+                  tasks: Iterable[str] | None = None) -> list[EpisodeRecord]:  # fmt: skip
     """Every episode of the chosen sources (and tasks, default the data's), in task/source/index order."""
     manifest = read_manifest(data)
     sources = tuple(sources)
@@ -187,7 +189,8 @@ def load_episodes(data: Path, sources: Iterable[str] = SOURCES, tasks: Iterable[
                 if not file.is_file():
                     raise UsageError(f"'{file}' is missing: finish the data first (re-run: {manifest['command']})")
                 with np.load(file) as z:
-                    episodes.append(EpisodeRecord(task, source, i, z["frames"], z["states"], z["actions"], z["success"]))
+                    arrays = (z["frames"], z["states"], z["actions"], z["success"])
+                episodes.append(EpisodeRecord(task, source, i, *arrays))
     return episodes
 
 

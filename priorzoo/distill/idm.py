@@ -6,9 +6,8 @@ through and the wide action coverage of random play. Loss: MSE to the executed a
 error: whole episodes per task and source (`--val-fraction`), reported as MSE, per-dimension
 MAE (x, y, z, gripper) and the MSE of always predicting the training mean (chance).
 
-The checkpoint is stored as a `policy`-kind folder named `idm` because a checkpoint's kind must
-be a prior kind; it is not a prior on its own (it needs the next frame) but the labeller that
-`priorzoo distill policy --idm PATH` reads.
+The checkpoint is a `component`-kind folder named `idm`: not a prior on its own (it needs the
+next frame) but the labeller that `priorzoo distill policy --idm PATH` reads.
 """
 
 from __future__ import annotations
@@ -22,7 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from priorzoo.checkpoint import load_prior_checkpoint
+from priorzoo.checkpoint import COMPONENT, load_prior_checkpoint
 from priorzoo.distill.data import SOURCES, EpisodeRecord, load_episodes, read_manifest, split_episodes
 from priorzoo.distill.nets import InverseDynamics, network_of
 from priorzoo.distill.pipeline import TrainSettings, chain, command, finite, ship
@@ -59,7 +58,8 @@ class PairBatches:
         return torch.from_numpy(both[:, :3]), torch.from_numpy(both[:, 3:]), torch.from_numpy(self.actions[indices])
 
 
-def idm_loss(model: InverseDynamics, frames: torch.Tensor, next_frames: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+def idm_loss(model: InverseDynamics, frames: torch.Tensor, next_frames: torch.Tensor,
+             actions: torch.Tensor) -> torch.Tensor:  # fmt: skip
     return F.mse_loss(model(frames, next_frames).float(), actions)
 
 
@@ -77,7 +77,8 @@ def action_errors(predicted: np.ndarray, actions: np.ndarray, prefix: str = "") 
 
 
 def train_idm_network(train: Sequence[EpisodeRecord], settings: IDMSettings, fingerprint: dict,
-                      stop_after: int | None = None, progress: bool = True) -> tuple[InverseDynamics, FitResult]:  # fmt: skip
+                      stop_after: int | None = None,
+                      progress: bool = True) -> tuple[InverseDynamics, FitResult]:  # fmt: skip
     torch.manual_seed(settings.seed)
     model = InverseDynamics(settings.channels)
     result = fit(model, PairBatches(train, settings.shift), idm_loss, settings.fit_settings(), settings.work_dir,
@@ -102,7 +103,7 @@ def evaluate_idm(model: InverseDynamics, train: Sequence[EpisodeRecord], val: Se
 
 
 def load_idm(path: Path) -> tuple[InverseDynamics, dict]:
-    return load_prior_checkpoint(path, "policy", "idm", network_of)
+    return load_prior_checkpoint(path, COMPONENT, "idm", network_of)
 
 
 def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
@@ -111,8 +112,9 @@ def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool
     episodes = load_episodes(settings.data, settings.sources)
     train, val = split_episodes(episodes, settings.val_fraction)
     arch = {"network": "idm", "channels": settings.channels, "size": settings.size, "image_size": 84}
+    actions = np.concatenate([ep.actions for ep in train])
     fingerprint = {"arch": arch, "data": manifest["command"], "shift": settings.shift,
-                   "actions": hashlib.sha1(np.concatenate([ep.actions for ep in train]).tobytes()).hexdigest()}  # fmt: skip
+                   "actions": hashlib.sha1(actions.tobytes()).hexdigest()}  # fmt: skip
     model, result = train_idm_network(train, settings, fingerprint, stop_after, progress)
     if not result.finished:
         print(f"[idm] stopped at step {result.steps}/{result.total_steps}; re-run to continue")
@@ -123,8 +125,7 @@ def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool
     description = (
         "Inverse dynamics model rho(o_t, o_{t+1}) -> a_t (the paper's appendix A.3 architecture at "
         f"{settings.size} size: {settings.channels} planes). Not a prior by itself: it labels task "
-        "videos with pseudo-actions for `priorzoo distill policy --idm PATH` (the usage lines below "
-        "do not apply to it). "
+        "videos with pseudo-actions for `priorzoo distill policy --idm PATH`. "
         f"Data: {len(train)} training episodes ({pairs} frame pairs) of {', '.join(settings.sources)} "
         f"rollouts on {len(manifest['tasks'])} tasks, noise std {manifest['noise']:g} for the noisy "
         f"expert; {len(val)} held-out episodes ({held} pairs) measure the error. "
@@ -137,7 +138,7 @@ def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool
         "the training mean action (priorzoo/distill/idm.py)."
     )
     config = {
-        "kind": "policy", "name": "idm", "arch": arch, "tasks": list(manifest["tasks"]),
+        "kind": COMPONENT, "name": "idm", "arch": arch, "tasks": list(manifest["tasks"]),
         "train_command": chain(manifest["command"], command("idm", settings)),
         "metrics": finite(metrics), "description": description,
         "training": {**settings.training_record(), "train_pairs": pairs, "val_pairs": held,

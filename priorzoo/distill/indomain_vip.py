@@ -135,7 +135,7 @@ def run_vip(settings: VIPSettings, stop_after: int | None = None, progress: bool
                "train_loss": result.epoch_losses[-1], "train_frames": data.size}  # fmt: skip
     rendered = (Path(settings.videos) / MANIFEST).is_file()
     source = (f"the noisy-expert episodes of {settings.videos} cut at their first success "
-              f"({len(videos)} of {len(all_videos)} succeed)" if rendered else f"the videos in {settings.videos}")  # fmt: skip
+              f"({len(videos)} of {len(all_videos)} succeed)") if rendered else f"the videos in {settings.videos}"
     description = (
         "In-domain VIP value prior: V(o) = -||phi(o) - phi(g)||_2, g = the scripted expert's first "
         "success frame on the episode's layout; phi = the paper's downsample model "

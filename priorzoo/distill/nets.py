@@ -65,7 +65,8 @@ class DownsampleModel(nn.Module):
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
         """(B, in_channels, 84, 84) uint8 or float pixels in [0, 255] -> (B, 4C)."""
         if frames.shape[-2:] != (IMAGE_SIZE, IMAGE_SIZE):
-            raise ValueError(f"the downsample model takes {IMAGE_SIZE}x{IMAGE_SIZE} images, got {tuple(frames.shape[-2:])}")
+            raise ValueError(f"the downsample model takes {IMAGE_SIZE}x{IMAGE_SIZE} images, "
+                             f"got {tuple(frames.shape[-2:])}")
         x = torch.relu(self.bn(self.conv(frames.float() / 255.0)))
         for stage, pool in zip(self.stages, self.pools):
             x = pool(stage(x))
@@ -73,7 +74,8 @@ class DownsampleModel(nn.Module):
 
 
 def mlp_head(in_dim: int, out_dim: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(in_dim, HIDDEN), nn.ReLU(), nn.Linear(HIDDEN, HIDDEN), nn.ReLU(), nn.Linear(HIDDEN, out_dim))
+    return nn.Sequential(nn.Linear(in_dim, HIDDEN), nn.ReLU(), nn.Linear(HIDDEN, HIDDEN), nn.ReLU(),
+                         nn.Linear(HIDDEN, out_dim))  # fmt: skip
 
 
 class InverseDynamics(nn.Module):

@@ -38,7 +38,8 @@ class PolicySettings(PriorSettings):
     lr: float = 5e-4  # Table 1
 
 
-def policy_loss(model: TaskConditioned, frames: torch.Tensor, task_ids: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+def policy_loss(model: TaskConditioned, frames: torch.Tensor, task_ids: torch.Tensor,
+                actions: torch.Tensor) -> torch.Tensor:  # fmt: skip
     return F.mse_loss(torch.tanh(model(frames, task_ids).float()), actions)
 
 
@@ -82,7 +83,8 @@ def run_policy(settings: PolicySettings, stop_after: int | None = None, progress
         return None
     if val:
         pred = [policy_actions(model, v.frames[:-1], tasks.index(v.task)) for v in val]
-        metrics.update(action_errors(np.concatenate(pred), np.concatenate([labels[index[id(v)]] for v in val]), "val_label_"))
+        val_labels = np.concatenate([labels[index[id(v)]] for v in val])
+        metrics.update(action_errors(np.concatenate(pred), val_labels, "val_label_"))
         if all(v.actions is not None for v in val):
             metrics.update(action_errors(np.concatenate(pred), np.concatenate([v.actions for v in val]), "val_true_"))
     metrics["train_loss"] = result.epoch_losses[-1]
@@ -106,7 +108,8 @@ def run_policy(settings: PolicySettings, stop_after: int | None = None, progress
     )
     config = {
         "kind": "policy", "name": "distilled", "arch": arch, "tasks": tasks,
-        "train_command": chain(idm_config["train_command"], _videos_command(settings.videos), command("policy", settings)),
+        "train_command": chain(idm_config["train_command"], _videos_command(settings.videos),
+                               command("policy", settings)),
         "metrics": finite(metrics), "description": description,
         "training": {**settings.training_record(), "videos": len(videos), "train_frames": data.size,
                      "steps": result.total_steps, "wall_s": round(result.wall_s, 1),

@@ -11,16 +11,18 @@ from pathlib import Path
 
 import pandas as pd
 
-from priorzoo.checkpoint import find_checkpoints, read_config
+from priorzoo.checkpoint import COMPONENT, find_checkpoints, read_config
 from priorzoo.distill.success import pooled_counts
 from priorzoo.priors.quality import load_rows, markdown
 
-LEARNED = {("policy", "idm"), ("policy", "distilled"), ("success", "classifier"), ("value", "vip-indomain")}
+LEARNED = {(COMPONENT, "idm"), ("policy", "distilled"), ("success", "classifier"), ("value", "vip-indomain")}
 HEADLINE = {
-    "idm": ("val_mse", "val_chance_mse", "val_mae_x", "val_mae_y", "val_mae_z", "val_mae_gripper"),
+    "idm": ("val_mse", "val_chance_mse", "val_mae_x", "val_mae_y", "val_mae_z", "val_mae_gripper", "val_noisy_mse",
+            "val_noisy_chance_mse", "val_random_mse", "val_random_chance_mse"),
     "distilled": ("mean_success_rate", "mean_action_l2", "label_mse", "val_true_mse"),
-    "classifier": ("pooled_fp_rate", "pooled_fn_rate", "mean_fp_rate", "mean_fn_rate", "val_fp_rate", "val_fn_rate", "threshold"),
-    "vip-indomain": ("mean_value_spearman", "mean_value_goal_above_start", "val_spearman"),
+    "classifier": ("pooled_fp_rate", "pooled_fn_rate", "mean_fp_rate", "mean_fn_rate", "val_fp_rate", "val_fn_rate",
+                   "threshold"),
+    "vip-indomain": ("mean_value_spearman", "mean_value_goal_above_start", "val_spearman", "val_spearman_untrained"),
 }
 
 
@@ -47,9 +49,13 @@ def write_quality_report(root: Path, csv: Path, out: Path) -> Path:
              "## Checkpoints", "", "| checkpoint | spec | tasks | headline metrics |", "|---|---|---|---|"]  # fmt: skip
     for name, (folder, config) in checkpoints.items():
         shown = ", ".join(f"{k} {config['metrics'][k]:.4g}" for k in HEADLINE[config["name"]] if k in config["metrics"])
-        lines.append(f"| `{name}` | `{config['kind']}={config['name']}@{folder}` | {len(config['tasks'])} | {shown} |")
-    lines += ["", "The inverse dynamics model is no prior by itself; its error is on held-out episodes of its "
-              "data (MSE over the 4 action dimensions, MAE per dimension; chance = always the mean action).", ""]  # fmt: skip
+        spec = f"`{config['kind']}={config['name']}@{folder}`"
+        if config["name"] == "idm":
+            spec = "(labels videos for policy=distilled)"
+        lines.append(f"| `{name}` | {spec} | {len(config['tasks'])} | {shown} |")
+    lines += ["", "The inverse dynamics model is no prior by itself; its error is on held-out episodes of "
+              "its data (MSE over the 4 action dimensions, MAE per dimension; chance = always the mean "
+              "action).", ""]  # fmt: skip
     if table is not None and len(table):
         episodes = sorted(set(table.episodes))
         lines += [f"## Quality alone, per task ({', '.join(map(str, episodes))} episodes per task)", "",
@@ -64,7 +70,8 @@ def write_quality_report(root: Path, csv: Path, out: Path) -> Path:
     for name, (_, config) in checkpoints.items():
         training = config.get("training", {})
         wall = f" ({training['wall_s'] / 60:.1f} min of training)" if "wall_s" in training else ""
-        lines += [f"`{name}`{wall}:", "", "```bash", config["train_command"].replace(" && ", " &&\n  "), "```", ""]
+        lines += [f"`{name}`{wall}: {config.get('description', '')}", "", "```bash",
+                  config["train_command"].replace(" && ", " &&\n  "), "```", ""]  # fmt: skip
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines))

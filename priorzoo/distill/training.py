@@ -42,7 +42,7 @@ class FitSettings:
     lr: float
     batch_size: int = 256
     weight_decay: float = 1e-4
-    grad_clip: float = 1.0
+    grad_clip: float = 1.0  # max gradient norm; 0: no clipping
     seed: int = 0
     bf16: bool = False  # bf16 autocast + channels_last: 2-4x on CPUs with AMX (FACTS.md)
     device: str = "cpu"
@@ -93,7 +93,8 @@ class FrameBatches:
 
     def batch(self, indices: np.ndarray, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
         frames = random_shift(self.frames[indices], self.shift, rng)
-        return torch.from_numpy(frames), torch.from_numpy(self.task_ids[indices]), torch.from_numpy(self.targets[indices])
+        return (torch.from_numpy(frames), torch.from_numpy(self.task_ids[indices]),
+                torch.from_numpy(self.targets[indices]))
 
 
 def fit(
@@ -159,7 +160,8 @@ def fit(
             value = loss(model, *batch)
         optimizer.zero_grad(set_to_none=True)
         value.float().backward()
-        nn.utils.clip_grad_norm_(model.parameters(), settings.grad_clip)
+        if settings.grad_clip > 0:
+            nn.utils.clip_grad_norm_(model.parameters(), settings.grad_clip)
         optimizer.step()
         schedule.step()
         result.steps += 1
@@ -200,5 +202,6 @@ def predict(fn: Callable[..., torch.Tensor], *arrays: np.ndarray, batch: int = 2
     out = []
     with torch.no_grad():
         for i in range(0, len(arrays[0]), batch):
-            out.append(fn(*(torch.as_tensor(np.ascontiguousarray(a[i : i + batch])) for a in arrays)).float().cpu().numpy())
+            chunk = (torch.as_tensor(np.ascontiguousarray(a[i : i + batch])) for a in arrays)
+            out.append(fn(*chunk).float().cpu().numpy())
     return np.concatenate(out)

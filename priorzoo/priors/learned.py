@@ -96,5 +96,6 @@ class InDomainVIPValue(GoalImageValue):
 
     def begin_episode(self, env, episode_seed: int) -> None:
         if env.renders and env.image_size != IMAGE_SIZE:
-            raise UsageError(f"value=vip-indomain reads {IMAGE_SIZE}x{IMAGE_SIZE} frames; the env renders {env.image_size}")
+            raise UsageError(f"value=vip-indomain reads {IMAGE_SIZE}x{IMAGE_SIZE} frames; "
+                             f"the env renders {env.image_size}")
         super().begin_episode(env, episode_seed)
