@@ -416,6 +416,8 @@ def test_local_hub_pull_load_offline_and_errors(olah_hub):
     assert on["out_files"] == sorted(FILES)
     assert on["registry"] == {"resolved": shas["v1"], "pinned": f"hf:{REPO}@{shas['v1']}", "values_equal": True}
     assert on["card"] == {"library_name": "priorzoo", "value_spearman": 0.75}
+    # a bench row records the exact commit its Hub prior resolved to
+    assert on["bench_sources"] == [{"value": f"hf:{REPO}@{shas['v1']}"}]
     err = on["errors"]
     assert err["revision"].startswith(f"revision 'nope' not found in '{REPO}'") and "tags: v1, v2" in err["revision"]
     assert err["repo"].startswith("repository 'org/missing' not found")
@@ -509,6 +511,21 @@ def _values(spec: str, folder: str) -> tuple[bool, object]:
     return bool(np.array_equal(hub({"state": states}), local({"state": states}))), hub
 
 
+def _bench_row_sources(source: str, root: Path) -> list[dict]:
+    """One tiny bench run with a Hub-sourced prior, run the way a bench worker runs it; the
+    `sources` column of the results table it produces."""
+    from priorzoo.bench.executors import run_one
+    from priorzoo.bench.store import collect
+    from priorzoo.bench.suite import RunSpec
+    from priorzoo.config import make_config
+
+    cfg = make_config("drawer-close", obs="state", priors=(f"value={TEST_PRIOR}@{source}",), frames=250,
+                      eval_every_frames=250, checkpoint_every_frames=250, eval_episodes=1, hidden_dim=16,
+                      batch_size=8)  # fmt: skip
+    run_one(RunSpec("hubtest", "drawer-close", "FAC", 1, cfg), root, threads=1)
+    return [json.loads(s) for s in collect(root).sources.unique()]
+
+
 def scenario_online(ctx: dict) -> dict:
     from huggingface_hub import ModelCard
 
@@ -522,6 +539,7 @@ def scenario_online(ctx: dict) -> dict:
     source = f"hf:{REPO}@v1"
     equal, _ = _values(f"value={TEST_PRIOR}@{source}", folders["v1"])
     card = ModelCard.load(REPO)  # from the Hub (main)
+    bench_sources = _bench_row_sources(source, Path(ctx["base"]) / "bench")
     errors = {
         "revision": _error(lambda: hub.pull(REPO, "nope")),
         "repo": _error(lambda: hub.pull("org/missing")),
@@ -538,6 +556,7 @@ def scenario_online(ctx: dict) -> dict:
         "card": {"library_name": card.data.library_name,
                  "value_spearman": {r.metric_type: r.metric_value for r in card.data.eval_results}["value_spearman"]},
         "errors": errors,
+        "bench_sources": bench_sources,
         "cli": {"pull_missing": _cli("pull", "org/missing"), "pull_ok": _cli("pull", f"{REPO}@v1"),
                 "publish_405": _cli("publish", folders["v1"], "--repo", "org/new")},
     }  # fmt: skip
