@@ -45,18 +45,20 @@ def train(
     bf16: Annotated[bool, typer.Option(help="bf16 autocast + channels_last for the pixel encoder")] = False,
     device: Annotated[str, typer.Option(help="auto, cpu, cuda, cuda:1, ...")] = "auto",
     threads: Annotated[int, typer.Option(help="torch threads (0: torch's default)")] = 0,
+    set_: Annotated[Optional[list[str]], typer.Option("--set", help="KEY=VALUE for other hyperparameters, e.g. lr=3e-4 (repeatable)")] = None,
 ) -> None:
     """Train FAC or a baseline on one task; resumes if --out holds a run with the same config."""
     import torch
 
-    from priorzoo.config import make_config
+    from priorzoo.config import make_config, parse_settings
     from priorzoo.tasks import get_task
     from priorzoo.train import train as run
 
     get_task(task)
+    settings = parse_settings(set_ or [])
     cfg = make_config(task, obs=obs, method=method, priors=tuple(prior or ()), alpha=alpha, beta=beta,
                       frames=frames, seed=seed, eval_every_frames=eval_every, checkpoint_every_frames=eval_every,
-                      eval_episodes=eval_episodes, layout=layout, bf16=bf16, device=device)  # fmt: skip
+                      eval_episodes=eval_episodes, layout=layout, bf16=bf16, device=device, **settings)  # fmt: skip
     if threads:
         torch.set_num_threads(threads)
     out = out or Path("runs") / f"{task}-{method}-{obs}-s{seed}"

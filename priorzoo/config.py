@@ -79,6 +79,29 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return out
 
 
+SETTABLE = ("lr", "feature_dim", "hidden_dim", "critic_target_tau", "std_init", "std_final", "std_steps",
+            "stddev_clip", "num_expl_steps", "action_repeat", "frame_stack", "image_size", "num_seed_frames",
+            "update_every_steps", "batch_size", "nstep", "discount", "replay_capacity")  # fmt: skip
+
+
+def parse_settings(items: list[str] | tuple[str, ...]) -> dict:
+    """`--set KEY=VALUE` pairs (hyperparameters the CLI has no option for) as typed overrides."""
+    types = {f.name: f.type for f in (*dataclasses.fields(AgentConfig), *dataclasses.fields(TrainConfig))}
+    out = {}
+    for item in items:
+        key, eq, text = item.partition("=")
+        if not eq:
+            raise UsageError(f"bad --set '{item}': expected KEY=VALUE, e.g. lr=3e-4")
+        if key not in SETTABLE:
+            raise unknown("--set key", key, SETTABLE)
+        cast = float if types[key] == "float" else int
+        try:
+            out[key] = cast(text)
+        except ValueError:
+            raise UsageError(f"bad --set '{item}': '{text}' is not a{'' if cast is int else ' real'} number") from None
+    return out
+
+
 def make_config(task: str, obs: str = "pixels", method: str = "fac", priors: tuple[str, ...] = (),
                 alpha: float | None = None, beta: float | None = None, **overrides) -> TrainConfig:  # fmt: skip
     """The preset for `obs`, the method's priors and reward, then the user's overrides."""

@@ -160,10 +160,13 @@ class Trainer:
     # ---- the loop --------------------------------------------------------------------------
     def train(self) -> list[dict]:
         self.prepare_dir()
-        with DirLock(self.out, "training run"):
-            self.check_config()
-            self.resume()
-            return self._train()
+        try:
+            with DirLock(self.out, "training run"):
+                self.check_config()
+                self.resume()
+                return self._train()
+        finally:  # free the GL context now: at interpreter exit its teardown prints EGL errors
+            self.env.close()
 
     def _train(self) -> list[dict]:
         old = signal.signal(signal.SIGINT, self._on_sigint)

@@ -31,6 +31,17 @@ def test_frames_zero(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+def test_set_overrides_hyperparameters():
+    from priorzoo.config import make_config, parse_settings
+
+    cfg = make_config("drawer-close", obs="state", **parse_settings(["lr=3e-4", "update_every_steps=1"]))
+    assert cfg.agent.lr == 3e-4 and cfg.update_every_steps == 1 and isinstance(cfg.update_every_steps, int)
+    res = run_cli("train", "--task", "drawer-close", "--set", "lrr=3")
+    assert_usage_error(res, "lrr", "did you mean 'lr'")
+    res = run_cli("train", "--task", "drawer-close", "--set", "batch_size=big")
+    assert_usage_error(res, "batch_size=big", "not a number")
+
+
 def test_unwritable_out(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
