@@ -17,6 +17,7 @@ A scale may also set eval_every, eval_episodes and any other TrainConfig field u
 Priors of FAC variants resolve in this order, later wins: the method's defaults, the suite's
 [defaults], the user's `--prior` overrides, then the variant's own priors (an ablation's
 `policy=none` stays). Baseline variants (drqv2, drqv2-success) use only their own priors.
+`{task}` in any spec is replaced by the run's task (e.g. `value=oracle@reports/oracles/{task}`).
 """
 
 from __future__ import annotations

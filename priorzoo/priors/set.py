@@ -16,6 +16,7 @@ from priorzoo.tasks import Task
 # ground-truth success make FAC runnable out of the box; the value prior is off until a trained
 # in-domain value ships in the zoo.
 DEFAULT_SPECS = {"policy": "discretized", "value": "none", "success": "env"}
+OUTPUT_KEYS = {"policy": "prior_action", "value": "prior_value", "success": "prior_success"}  # replay fields
 
 
 def resolve_specs(overrides: list[str] | tuple[str, ...] = (), defaults=None) -> dict[str, PriorSpec]:
@@ -59,7 +60,7 @@ class PriorSet:
             "prior_success": np.zeros(n, np.float32),
         }
         for kind, prior in self.items():
-            key = {"policy": "prior_action", "value": "prior_value", "success": "prior_success"}[kind]
+            key = OUTPUT_KEYS[kind]
             out[key] = np.asarray(prior(obs), np.float32).reshape(out[key].shape)
         return out
 
