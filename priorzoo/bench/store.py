@@ -27,9 +27,12 @@ RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "
 
 
 def write_run_meta(run: RunSpec, directory: Path, sources: dict[str, str]) -> None:
+    """run.json: what the run is, the prior sources it resolved, and the code commit it runs on."""
+    from priorzoo.report.report import code_commit
+
     directory.mkdir(parents=True, exist_ok=True)
     meta = {"suite": run.suite, "task": run.task, "variant": run.variant, "seed": run.seed,
-            "run_id": run.run_id, "sources": sources}  # fmt: skip
+            "run_id": run.run_id, "sources": sources, "commit": code_commit()}  # fmt: skip
     tmp = directory / "run.json.tmp"
     tmp.write_text(json.dumps(meta, indent=2))
     os.replace(tmp, directory / "run.json")

@@ -99,16 +99,18 @@ def _cpu_model() -> str:
     return platform.processor() or platform.machine() or "unknown CPU"
 
 
-def collect_meta(command: str) -> dict:
-    """Provenance for the report: command, commit (git HEAD, '-dirty' when tracked files differ
-    from it), hardware (CPU model and cores, GPU if torch sees one), date (UTC), python, torch,
-    numpy and platform."""
+def code_commit() -> str:
+    """git HEAD of this checkout, '-dirty' when tracked files differ from it."""
     head = _git("rev-parse", "HEAD")
     if head is None:
-        commit = "unknown (not a git checkout)"
-    else:
-        dirty = _git("status", "--porcelain", "--untracked-files=no")
-        commit = head + ("-dirty" if dirty else "")
+        return "unknown (not a git checkout)"
+    return head + ("-dirty" if _git("status", "--porcelain", "--untracked-files=no") else "")
+
+
+def collect_meta(command: str) -> dict:
+    """Provenance for the report: command, commit (see `code_commit`), hardware (CPU model and
+    cores, GPU if torch sees one), date (UTC), python, torch, numpy and platform."""
+    commit = code_commit()
     try:
         avail = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
