@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import warnings
 
 import numpy as np
 
@@ -12,6 +13,9 @@ from priorzoo.priors.registry import Param, register_prior
 from priorzoo.tasks import Task
 
 DEAD_ZONE = 1 / 3  # |a_i| below this discretizes to 0, otherwise to sign(a_i)
+
+# Meta-World's scripted policies warn on every large action; we clip to [-1, 1] ourselves.
+warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high", category=UserWarning)
 
 
 def discretize(actions: np.ndarray, dead_zone: float = DEAD_ZONE) -> np.ndarray:
