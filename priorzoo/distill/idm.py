@@ -117,7 +117,6 @@ def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool
                    "actions": hashlib.sha1(actions.tobytes()).hexdigest()}  # fmt: skip
     model, result = train_idm_network(train, settings, fingerprint, stop_after, progress)
     if not result.finished:
-        print(f"[idm] stopped at step {result.steps}/{result.total_steps}; re-run to continue")
         return None
     metrics = {**evaluate_idm(model, train, val), "train_loss": result.epoch_losses[-1]}
     pairs = sum(ep.steps for ep in train)

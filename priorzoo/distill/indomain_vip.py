@@ -128,7 +128,6 @@ def run_vip(settings: VIPSettings, stop_after: int | None = None, progress: bool
     result = fit(model, data, lambda m, f: vip_loss(m, f, settings.gamma), settings.fit_settings(), settings.work_dir,
                  label="vip", fingerprint=fingerprint, stop_after=stop_after, progress=progress)  # fmt: skip
     if not result.finished:
-        print(f"[vip] stopped at step {result.steps}/{result.total_steps}; re-run to continue")
         return None
     metrics = {"val_spearman": progress_spearman(model, val), "val_spearman_untrained": untrained,
                "train_spearman": progress_spearman(model, train),

@@ -79,7 +79,6 @@ def run_policy(settings: PolicySettings, stop_after: int | None = None, progress
     result = fit(model, data, policy_loss, settings.fit_settings(), settings.work_dir, label="policy",
                  fingerprint=fingerprint, stop_after=stop_after, progress=progress)  # fmt: skip
     if not result.finished:
-        print(f"[policy] stopped at step {result.steps}/{result.total_steps}; re-run to continue")
         return None
     if val:
         pred = [policy_actions(model, v.frames[:-1], tasks.index(v.task)) for v in val]

@@ -87,7 +87,6 @@ def run_success(settings: SuccessSettings, stop_after: int | None = None, progre
     result = fit(model, data, loss, settings.fit_settings(), settings.work_dir, label="success",
                  fingerprint=fingerprint, stop_after=stop_after, progress=progress)  # fmt: skip
     if not result.finished:
-        print(f"[success] stopped at step {result.steps}/{result.total_steps}; re-run to continue")
         return None
     held = frame_samples(val, tasks, 0)
     prob = success_probability(model, held.frames, held.task_ids)

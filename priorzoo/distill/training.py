@@ -185,8 +185,9 @@ def fit(
         if epoch_done or now - last_save > checkpoint_every_s or result.finished:
             save()
             last_save = now
-    if not result.finished:
+    if not result.finished:  # --stop-after: the state is saved, a rerun continues from it
         save()
+        print(f"[{label}] stopped at step {result.steps}/{result.total_steps}; re-run to continue")
     model.eval()
     model.to(memory_format=torch.contiguous_format)
     return result
