@@ -24,12 +24,12 @@ import numpy as np
 import torch
 
 from priorzoo.agent.drqv2 import DrQV2Agent
-from priorzoo.agent.replay import Replay, transition_rewards
+from priorzoo.agent.replay import Replay, stack_indices, transition_rewards
 from priorzoo.config import TrainConfig
 from priorzoo.envs import ACTION_DIM, STATE_DIM, MetaWorldEnv, Step
 from priorzoo.errors import UsageError
 from priorzoo.locks import DirLock
-from priorzoo.priors import PriorSet, parse_spec
+from priorzoo.priors import PriorSet, needs_of, parse_spec
 from priorzoo.tasks import get_task
 
 CHECKPOINT = "checkpoint.pt"
@@ -64,7 +64,7 @@ class Trainer:
         self.env = MetaWorldEnv(self.task, cfg.seed, render=self.renders, action_repeat=cfg.action_repeat,
                                 image_size=cfg.image_size, layout=cfg.layout)  # fmt: skip
         if self.renders and cfg.obs == "state" and progress:
-            readers = [str(s) for s in specs.values() if "frame" in PriorSet.needs({s.kind: s})]
+            readers = [str(s) for s in specs.values() if "frame" in needs_of(s)]
             print(f"note: rendering {cfg.image_size}x{cfg.image_size} frames for {', '.join(readers)} "
                   "(the agent itself sees the state)", file=sys.stderr)  # fmt: skip
         self.priors = PriorSet.build(specs, self.task, cfg.seed)
@@ -102,7 +102,8 @@ class Trainer:
     def agent_obs(self, frames: list[np.ndarray], s: Step) -> np.ndarray:
         if self.cfg.obs == "state":
             return s.state
-        idx = np.maximum(np.arange(len(frames) - self.cfg.frame_stack, len(frames)), 0)
+        # the same frames the replay stacks for this step (the first repeated at the start)
+        idx = stack_indices(np.array(len(frames) - 1), self.cfg.frame_stack)
         return np.concatenate([frames[i] for i in idx], axis=0)
 
     # ---- one episode -----------------------------------------------------------------------
