@@ -1,11 +1,12 @@
 """It learns: the state configuration reaching >= 90% eval success within 100k frames.
 
-    python benchmarks/learning.py [--workers 2] [--out reports/learning]
+    python benchmarks/learning.py [--workers 2] [--out reports/learning] [--summary-only]
 
 Runs (2 seeds each): DrQ-v2 with Meta-World's dense reward on drawer-close and
-button-press-topdown; FAC on drawer-open with the discretized scripted expert as policy prior,
-no value prior and the ground-truth 0/1 success prior, at the paper's alpha = 100 and at the
-stabilising alpha = 1. Re-running resumes unfinished runs and skips finished ones. Prints a
+button-press-topdown, the latter also with one update per agent step and lr 3e-4 (with the
+defaults it stalls a few cm in front of the button, see summary.md); FAC on drawer-open with the
+discretized scripted expert as policy prior, no value prior and the ground-truth 0/1 success
+prior, at the paper's alpha = 100 and at the stabilising alpha = 1. Re-running resumes unfinished runs and skips finished ones. Prints a
 table and writes `summary.md` (with the critic's late Q and loss, and the actor's squared distance
 to the prior: alpha = 100 inflates Q); commit `*/config.json`, `*/eval.csv`, `*/train.csv`
 (not replay/ or checkpoints).
@@ -23,17 +24,20 @@ import pandas as pd
 
 FRAMES = 100_000
 FAC_PRIORS = ["policy=discretized", "value=none", "success=env"]
+FAST = {"update_every_steps": 1, "lr": 3e-4}  # twice DrQ-v2's update ratio, SAC/TD3's learning rate
 RUNS = [
     *(dict(task="drawer-close", method="drqv2", seed=s) for s in (1, 2)),
     *(dict(task="drawer-open", method="fac", seed=s, alpha=100, prior=FAC_PRIORS) for s in (1, 2)),
     *(dict(task="button-press-topdown", method="drqv2", seed=s) for s in (1, 2)),
     *(dict(task="drawer-open", method="fac", seed=s, alpha=1, prior=FAC_PRIORS) for s in (1, 2)),
+    *(dict(task="button-press-topdown", method="drqv2", seed=s, set=FAST) for s in (1, 2)),
 ]
 
 
 def name(run: dict) -> str:
     alpha = f"-alpha{run['alpha']:g}" if "alpha" in run else ""
-    return f"{run['task']}-{run['method']}{alpha}-s{run['seed']}"
+    fast = "-u1-lr3e-4" if run.get("set") == FAST else ""
+    return f"{run['task']}-{run['method']}{alpha}{fast}-s{run['seed']}"
 
 
 def command(run: dict, out: Path) -> list[str]:
@@ -44,6 +48,8 @@ def command(run: dict, out: Path) -> list[str]:
         cmd += ["--alpha", str(run["alpha"])]
     for p in run.get("prior", []):
         cmd += ["--prior", p]
+    for key, value in run.get("set", {}).items():
+        cmd += ["--set", f"{key}={value:g}"]
     return cmd
 
 
@@ -84,11 +90,14 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("reports/learning"))
+    ap.add_argument("--summary-only", action="store_true", help="rewrite summary.md from the CSVs, train nothing")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    cmds = [command(r, args.out) for r in RUNS]
-    with ThreadPoolExecutor(args.workers) as pool:
-        codes = list(pool.map(lambda c: subprocess.run(c).returncode, cmds))
+    codes = [0]
+    if not args.summary_only:
+        cmds = [command(r, args.out) for r in RUNS]
+        with ThreadPoolExecutor(args.workers) as pool:
+            codes = list(pool.map(lambda c: subprocess.run(c).returncode, cmds))
     table = summarize(args.out)
     print(table.to_string(index=False))
     (args.out / "summary.md").write_text(

@@ -5,7 +5,8 @@
 Prints, all measured in this one process (so the ratios share the machine's load):
   1. the state training loop (env + priors + replay + updates, after the seed phase) in env
      frames/s, next to Stable-Baselines3 TD3 with the same hidden sizes (256, 256), batch 256,
-     one update per 2 agent steps, n-step 3, action repeat 2 — target: >= 2x SB3;
+     one update per 2 agent steps, n-step 3, action repeat 2 — target: >= 2x SB3; also with
+     --bf16, and with the default learned priors (which read rendered frames);
   2. per-agent-step costs: env step, render, priors (each kind), act, replay sample, update;
      the policy prior's share of a state training step (target <= 5%);
   3. pixel DrQ-v2 updates/s at batch 256, fp32 and bf16 autocast + channels_last, and env
@@ -40,8 +41,8 @@ def per_call(fn, n: int) -> float:
     return (time.perf_counter() - start) / n
 
 
-def our_loop(frames: int, priors: tuple[str, ...]) -> tuple[float, Trainer]:
-    cfg = make_config(TASK, obs="state", priors=priors, num_seed_frames=1000, frames=10**9)
+def our_loop(frames: int, priors: tuple[str, ...], bf16: bool = False) -> tuple[float, Trainer]:
+    cfg = make_config(TASK, obs="state", priors=priors, num_seed_frames=1000, frames=10**9, bf16=bf16)
     tr = Trainer(cfg, out=Path(tempfile.mkdtemp()), progress=False)
     i = 0
     while tr.c.frame < cfg.num_seed_frames + 500:  # fill replay past the seed phase
@@ -97,10 +98,11 @@ def breakdown(tr: Trainer) -> dict[str, float]:
         nonlocal s
         s = env.step(action) if not s.last else env.reset(1)
 
-    obs = tr.prior_obs(s)
+    ep, _ = tr.run_episode(episode_seed(0, 0, 10**6), train=True)
+    obs = {k: ep[k] for k in ("state", "success", "frame") if k in ep}  # priors see whole episodes
     costs = {"env step": per_call(env_step, 2000)}
     for kind, prior in tr.priors.items():
-        costs[f"prior {kind} ({tr.cfg.priors[kind]})"] = per_call(lambda: prior(obs), 2000)
+        costs[f"prior {kind} ({tr.cfg.priors[kind]})"] = per_call(lambda: prior(obs), 50) / len(ep["state"])
     costs["act"] = per_call(lambda: tr.agent.act(s.state, 10**6, False), 2000)
     costs["replay sample"] = per_call(lambda: tr.replay.sample(256), 200)
     batch = tr.replay.sample(256)
@@ -141,12 +143,17 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} thread(s), task {TASK}")
 
-    ours, tr = our_loop(args.frames, ("policy=discretized-50", "value=none", "success=env"))
+    state_priors = ("policy=discretized-50", "value=none", "success=env")
+    ours, tr = our_loop(args.frames, state_priors)
     theirs = sb3_loop(args.frames)
+    ours_bf16, _ = our_loop(args.frames, state_priors, bf16=True)
+    learned, tl = our_loop(args.frames, ())  # the default priors read rendered frames
+    tl.env.close()  # one GL context at a time in a process
     print("\n1. state training loop (env + priors + updates), env frames/s")
-    print(f"   priorzoo FAC (discretized-50 expert prior): {ours:8.1f}")
-    print(f"   SB3 TD3, same sizes/batch/update ratio:       {theirs:8.1f}")
-    print(f"   ratio: {ours / theirs:.2f}x  (target >= 2x)")
+    print(f"   priorzoo FAC (discretized-50 expert prior):   {ours:8.1f}   {ours / theirs:.2f}x SB3  (target >= 2x)")
+    print(f"   the same with --bf16 (autocast on the MLPs):    {ours_bf16:8.1f}   {ours_bf16 / theirs:.2f}x SB3")
+    print(f"   SB3 TD3, same sizes/batch/update ratio:         {theirs:8.1f}")
+    print(f"   FAC with the default (learned, frame) priors:   {learned:8.1f}   (renders 84x84 for the priors)")
 
     costs = breakdown(tr)
     step = 1 / ours * tr.cfg.action_repeat  # seconds per agent step in the loop

@@ -72,18 +72,18 @@ def priors_list() -> None:
     """Every registered prior provider: kind, name, parameters, needs, description."""
     from priorzoo.priors import list_priors
 
-    print(f"{'kind':<8} {'spec':<24} {'needs':<22} description")
+    print(f"{'kind':<8} {'spec':<24} {'needs':<28} description")
     for kind in ("policy", "value", "success"):
-        print(f"{kind:<8} {'none':<24} {'-':<22} switched off (the paper's ablation)")
+        print(f"{kind:<8} {'none':<24} {'-':<28} switched off (the paper's ablation)")
         for p in list_priors(kind):
-            sig = p.signature() + (":POLICY" if p.wraps else "") + ("@PATH" if p.checkpoint else "")
-            print(f"{kind:<8} {sig:<24} {p.requirements():<22} {p.description}")
+            sig = p.signature() + (":POLICY" if p.wraps else "") + ("[@PATH]" if p.shipped else "@PATH" if p.checkpoint else "")
+            print(f"{kind:<8} {sig:<24} {p.requirements():<28} {p.description}")
 
 
 @priors_app.command("show")
 def priors_show(spec: Annotated[str, typer.Argument(help="KIND=SPEC")]) -> None:
     """The resolved configuration of one spec."""
-    from priorzoo.priors.registry import base_spec, get_provider, needs_of, resolve_params, validate
+    from priorzoo.priors.registry import base_spec, get_provider, needs_of, resolve_params, source_of, validate
     from priorzoo.priors.spec import parse_spec
 
     s = parse_spec(spec)
@@ -97,8 +97,8 @@ def priors_show(spec: Annotated[str, typer.Argument(help="KIND=SPEC")]) -> None:
         print(f"{param.name:<9} {value:g}{param.unit}")
     if p.wraps:
         print(f"base      {base_spec(s)}")
-    if s.source:
-        print(f"source    {s.source}")
+    if p.checkpoint:
+        print(f"source    {s.source or f'{source_of(s, p)} (shipped)'}")
     print(f"needs     {', '.join(sorted(needs_of(s))) or '-'}")
     print(f"about     {p.description}")
 
@@ -165,7 +165,9 @@ def bench(
         failed = execute(runs, out, workers, executor, address)
         results = write_results(out, runs)
         print(f"results: {results}")
-        prior_lines(out, s.lines, sorted({r.task for r in runs}))
+        for task in sorted({r.task for r in runs}):  # the suite's lines and every policy prior used
+            used = (r.config.priors["policy"] for r in runs if r.task == task)
+            prior_lines(out, tuple(dict.fromkeys((*s.lines, *(p for p in used if p != "policy=none")))), [task])
         try:
             print(f"report: {write_bench_report(out, {'scale': scale})}")
         except UsageError as e:  # e.g. every run failed: say so below, not 'no rows'

@@ -94,14 +94,15 @@ class MetaWorldEnv:
         img = self._renderer.render()[::-1]  # upright
         return np.ascontiguousarray(img.transpose(2, 0, 1))
 
-    def reset(self, episode_seed: int) -> Step:
+    def reset(self, episode_seed: int, render: bool = True) -> Step:
+        """`render=False` skips this frame on a rendering env (Step.frame is None)."""
         if self.layout == "random":
             self._env.seed(int(episode_seed))
         state, _ = self._env.reset()
         self._solved = False
-        return Step(state.astype(np.float32), self._frame(), 0.0, 0.0, False)
+        return Step(state.astype(np.float32), self._frame(render), 0.0, 0.0, False)
 
-    def step(self, action: np.ndarray) -> Step:
+    def step(self, action: np.ndarray, render: bool = True) -> Step:
         action = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
         reward, success, last, info = 0.0, 0.0, False, {}
         for _ in range(self.action_repeat):
@@ -111,10 +112,10 @@ class MetaWorldEnv:
             if truncated:
                 last = True
                 break
-        return Step(state.astype(np.float32), self._frame(), reward, success, last, info)
+        return Step(state.astype(np.float32), self._frame(render), reward, success, last, info)
 
-    def _frame(self) -> np.ndarray | None:
-        return self.render() if self._renderer is not None else None
+    def _frame(self, render: bool) -> np.ndarray | None:
+        return self.render() if render and self._renderer is not None else None
 
     @property
     def unwrapped(self):

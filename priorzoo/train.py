@@ -63,10 +63,7 @@ class Trainer:
         self.needs = PriorSet.needs(specs)
         self.env = MetaWorldEnv(self.task, cfg.seed, render=self.renders, action_repeat=cfg.action_repeat,
                                 image_size=cfg.image_size, layout=cfg.layout)  # fmt: skip
-        if self.renders and cfg.obs == "state" and progress:
-            readers = [str(s) for s in specs.values() if "frame" in needs_of(s)]
-            print(f"note: rendering {cfg.image_size}x{cfg.image_size} frames for {', '.join(readers)} "
-                  "(the agent itself sees the state)", file=sys.stderr)  # fmt: skip
+        self.frame_readers = [str(s) for s in specs.values() if "frame" in needs_of(s)]
         self.priors = PriorSet.build(specs, self.task, cfg.seed)
         torch.manual_seed(cfg.seed)
         pixels = cfg.obs == "pixels"
@@ -93,12 +90,6 @@ class Trainer:
         return f
 
     # ---- observations --------------------------------------------------------------------
-    def prior_obs(self, s: Step) -> dict[str, np.ndarray]:
-        obs = {"state": s.state[None], "success": np.array([s.success], np.float32)}
-        if s.frame is not None:
-            obs["frame"] = s.frame[None]
-        return obs
-
     def agent_obs(self, frames: list[np.ndarray], s: Step) -> np.ndarray:
         if self.cfg.obs == "state":
             return s.state
@@ -120,8 +111,6 @@ class Trainer:
             row = {"state": s.state, "env_reward": s.reward, "success": s.success}
             if s.frame is not None:
                 row["frame"] = s.frame
-            if train:
-                row.update({k: v[0] for k, v in self.priors(self.prior_obs(s)).items()})
             rows.append(row)
             if s.last:
                 break
@@ -139,6 +128,10 @@ class Trainer:
         episode = {k: np.stack([np.asarray(r.get(k, 0.0), dtype) for r in rows])
                    for k, (_, dtype) in self.fields().items()}  # fmt: skip
         episode["action"] = np.stack([r["action"] for r in rows]).astype(np.float32)
+        if train:
+            # The agent acts without the priors and replay only samples finished episodes, so the
+            # priors see the whole episode in one batch: one network call instead of one per step.
+            episode.update(self.priors({k: episode[k] for k in ("state", "success", "frame") if k in episode}))
         return episode, metrics
 
     def frames_of(self, steps_done: int) -> int:
@@ -164,6 +157,9 @@ class Trainer:
         try:
             with DirLock(self.out, "training run"):
                 self.check_config()
+                if self.renders and self.cfg.obs == "state" and self.show_progress:  # after any usage error
+                    print(f"note: rendering {self.cfg.image_size}x{self.cfg.image_size} frames for "
+                          f"{', '.join(self.frame_readers)} (the agent itself sees the state)", file=sys.stderr)
                 self.resume()
                 return self._train()
         finally:  # free the GL context now: at interpreter exit its teardown prints EGL errors

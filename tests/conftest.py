@@ -29,10 +29,20 @@ def _one_thread():
     yield
 
 
+# FAC's priors in tiny runs, unless a test names others: state-only, so nothing renders (the
+# shipped defaults read frames; tests/test_defaults.py runs those).
+STATE_PRIORS = ("policy=discretized", "value=none", "success=env")
+
+
+def with_state_priors(priors: tuple[str, ...], method: str = "fac") -> tuple[str, ...]:
+    named = {p.split("=")[0] for p in priors}
+    return tuple(priors) + tuple(p for p in STATE_PRIORS if p.split("=")[0] not in named and method == "fac")
+
+
 def tiny_config(task: str = "drawer-close", **overrides):
     from priorzoo.config import make_config
 
-    priors = overrides.pop("priors", ())
+    priors = with_state_priors(overrides.pop("priors", ()), overrides.get("method", "fac"))
     return make_config(task, obs="state", priors=priors, **{**TINY, **overrides})
 
 

@@ -33,7 +33,7 @@ VARIANTS = {  # name -> the TOML lines of its table
     "no policy prior": 'priors = ["policy=none"]\n',
     "DrQ-v2 (dense)": 'method = "drqv2"\n',
 }
-# what each variant's priors resolve to (the suite's [defaults] sets value=goal-distance)
+# what each variant's priors resolve to (the suite's [defaults] name state-only policy and value priors)
 EXPECTED = {
     "FAC": ("fac", "discretized", "goal-distance", "env"),
     "no policy prior": ("fac", "none", "goal-distance", "env"),
@@ -42,7 +42,7 @@ EXPECTED = {
 
 
 def suite_toml(name: str = "tiny", variants: dict[str, str] = VARIANTS, tasks=("drawer-close",), seeds: int = 1,
-               defaults=("value=goal-distance",), train: str = TRAIN) -> str:  # fmt: skip
+               defaults=("policy=discretized", "value=goal-distance"), train: str = TRAIN) -> str:  # fmt: skip
     scale = (f"obs = \"state\"\nframes = {FRAMES}\nseeds = {seeds}\ntasks = {json.dumps(list(tasks))}\n"
              f"eval_every = {EVAL_EVERY}\neval_episodes = 2\n")  # fmt: skip
     text = f'name = "{name}"\ndescription = "harness test"\n'
@@ -301,6 +301,13 @@ def test_collect_builds_the_tidy_table(suites, reference):
         assert set(rows.sources) == {"{}"}  # no checkpoint-backed prior
         assert d.name == f"seed1-{r.run_id}"
     assert (reference / "report" / "README.md").is_file()
+
+
+def test_policy_priors_used_are_measured_alone(reference):
+    """The figure's dashed lines: every policy prior a run used (here FAC's), executed alone."""
+    lines = pd.read_csv(reference / "prior_lines.csv")
+    assert set(zip(lines.spec, lines.task)) == {("policy=discretized", "drawer-close")}
+    assert lines.episodes.tolist() == [20] and 0.0 <= lines.success_rate.iloc[0] <= 1.0
 
 
 def test_rerun_of_a_finished_bench_runs_nothing(suites, reference):

@@ -73,7 +73,7 @@ def test_priors_list():
     rows = [line.split() for line in res.stdout.splitlines()[1:] if line.strip()]
     listed = {(r[0], r[1]) for r in rows}
     for p in list_priors():
-        sig = p.signature() + (":POLICY" if p.wraps else "") + ("@PATH" if p.checkpoint else "")
+        sig = p.signature() + (":POLICY" if p.wraps else "") + ("[@PATH]" if p.shipped else "@PATH" if p.checkpoint else "")
         assert (p.kind, sig) in listed, (p.kind, sig, res.stdout)
     for kind in ("policy", "value", "success"):
         assert (kind, "none") in listed

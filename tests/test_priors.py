@@ -167,8 +167,8 @@ def test_random_policy_does_not_solve(task):
     env.close()
 
 
-def test_prior_set_defaults(task, states):
-    specs = resolve_specs()
+def test_prior_set_with_a_prior_off(task, states):
+    specs = resolve_specs(["policy=discretized", "value=none", "success=env"])
     assert PriorSet.needs(specs) == {"state", "success"}
     ps = PriorSet.build(specs, task, 0)
     assert ps.value is None and ps.policy is not None and ps.success is not None

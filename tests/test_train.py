@@ -17,6 +17,8 @@ import torch
 from conftest import popen_cli, run_cli, tiny_config
 from priorzoo.config import TrainConfig
 from priorzoo.errors import UsageError
+from priorzoo.priors import build_prior
+from priorzoo.tasks import get_task
 from priorzoo.train import CHECKPOINT, EVAL_FIELDS, TRAIN_FIELDS, Trainer, episode_seed, train
 
 
@@ -56,13 +58,16 @@ def test_tiny_run_writes_run_dir(tiny_run):
 
     files = sorted((out / "replay").glob("*.npz"))
     assert [f.name for f in files] == [f"{i:07d}.npz" for i in range(12)]
+    policy = build_prior(cfg.priors["policy"], get_task(cfg.task), cfg.seed)
     for f, row in zip(files, tr):
         with np.load(f) as ep:
             assert ep["state"].shape == (64, 39) and ep["action"].shape == (64, 4)
             assert not ep["action"][-1].any()  # padding row
             assert np.all(np.abs(ep["action"]) <= 1)
-            # default priors: discretized expert, ground-truth success, no value
+            # conftest's state priors: discretized expert, ground-truth success, no value; each
+            # stored output is the prior's on the stored observation
             assert set(np.unique(ep["prior_action"])) <= {-1.0, 0.0, 1.0}
+            np.testing.assert_array_equal(ep["prior_action"], policy({"state": ep["state"]}))
             np.testing.assert_array_equal(ep["prior_success"], ep["success"])
             assert not ep["prior_value"].any()
             # the logged reward is FAC's: alpha * success of the next observations

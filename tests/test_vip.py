@@ -240,6 +240,7 @@ def test_goal_keys_follow_the_layout():
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_goal_capture_leaves_the_episode_unchanged(layout):
     env, action = MetaWorldEnv(TASK, 3, layout=layout), np.full(4, 0.3)
+    env.render = lambda: np.zeros((3, 84, 84), np.uint8)  # the states are under test, not the image
     before = [env.reset(11).state, env.step(action).state]
     vip.capture_goal(env, 11)
     after = [env.reset(11).state, env.step(action).state]

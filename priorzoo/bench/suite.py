@@ -10,8 +10,8 @@
     priors = ["value=goal-distance"]
     [[variants]]
     name = "no policy"; method = "fac"; priors = ["policy=none"]   # also alpha, beta
-    [[lines]]                       # priors evaluated alone, drawn as horizontal lines
-    spec = "policy=discretized"
+    [[lines]]                       # more priors evaluated alone, drawn as horizontal lines
+    spec = "policy=expert"          # (every policy prior a run uses gets its line anyway)
 
 A scale may also set eval_every, eval_episodes and any other TrainConfig field under `train`.
 Priors of FAC variants resolve in this order, later wins: the method's defaults, the suite's

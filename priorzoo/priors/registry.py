@@ -9,10 +9,21 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import os
+
 from priorzoo.errors import UsageError, unknown
 from priorzoo.priors.base import KINDS, Prior
 from priorzoo.priors.spec import PriorSpec, parse_spec
 from priorzoo.tasks import Task
+
+# Checkpoints trained by this repository's own pipelines (priorzoo distill), next to the package;
+# PRIORZOO_CHECKPOINTS points elsewhere (e.g. for an install without the repository).
+CHECKPOINTS_ENV = "PRIORZOO_CHECKPOINTS"
+
+
+def shipped_dir() -> Path:
+    default = Path(__file__).resolve().parents[2] / "checkpoints"
+    return Path(os.environ.get(CHECKPOINTS_ENV, default)).expanduser()
 
 
 @dataclass(frozen=True)
@@ -33,13 +44,14 @@ class Provider:
     needs: frozenset[str] = frozenset()  # observation keys (see priors.base)
     params: tuple[Param, ...] = ()
     checkpoint: bool = False  # needs a source: `NAME@PATH`
+    shipped: str | None = None  # the source when none is given: this folder of shipped_dir()
     wraps: bool = False  # transforms a base policy: `NAME:PRIOR`, default base `expert`
     extra: tuple[str, ...] = field(default=())  # other things it needs, for `priors list`
 
     def requirements(self) -> str:
         parts = sorted(self.needs) + list(self.extra) + (["base's"] if self.wraps else [])
         if self.checkpoint:
-            parts.append("checkpoint")
+            parts.append("checkpoint (shipped)" if self.shipped else "checkpoint")
         return ", ".join(parts) or "-"
 
     def signature(self) -> str:
@@ -103,10 +115,8 @@ def validate(spec: PriorSpec) -> None:
         return
     provider = get_provider(spec)
     resolve_params(spec, provider)
-    if provider.checkpoint and spec.source is None:
-        raise UsageError(f"prior '{spec}' needs a checkpoint: {spec.kind}={spec.name}@PATH")
     if provider.checkpoint:
-        resolve_source(spec.source)
+        source_of(spec, provider)
     if not provider.checkpoint and spec.source is not None:
         raise UsageError(f"prior '{spec}' takes no checkpoint source (remove '@{spec.source}')")
     if spec.base is not None:
@@ -136,10 +146,23 @@ def build_prior(spec: PriorSpec | str, task: Task, seed: int) -> Prior | None:
     provider = get_provider(spec)
     kwargs = {}
     if provider.checkpoint:
-        kwargs["source"] = resolve_source(spec.source)
+        kwargs["source"] = source_of(spec, provider)
     if provider.wraps:
         kwargs["base"] = build_prior(base_spec(spec), task, seed)
     return provider.factory(task, seed, *resolve_params(spec, provider), **kwargs)
+
+
+def source_of(spec: PriorSpec, provider: Provider) -> Path:
+    """The checkpoint a spec loads: its `@SOURCE`, else the provider's shipped checkpoint."""
+    if spec.source is not None:
+        return resolve_source(spec.source)
+    if provider.shipped is None:
+        raise UsageError(f"prior '{spec}' needs a checkpoint: {spec.kind}={spec.name}@PATH")
+    path = shipped_dir() / provider.shipped
+    if not path.is_dir():
+        raise UsageError(f"prior '{spec}': its shipped checkpoint '{path}' is missing; give one as "
+                         f"{spec.kind}={spec.name}@PATH or @hf:ORG/NAME, or set {CHECKPOINTS_ENV}")
+    return path
 
 
 def resolve_source(source: str) -> Path:

@@ -215,10 +215,10 @@ def capture_goal(env: MetaWorldEnv, episode_seed: int) -> tuple[np.ndarray, bool
     """Roll the scripted expert from `env.reset(episode_seed)`: (the frame of its first success, True),
     or (the last frame, False) if it never succeeds within the horizon."""
     expert = scripted_policy(env.task)
-    step = env.reset(episode_seed)
+    step = env.reset(episode_seed, render=False)  # only the last frame is needed: render it alone
     while not step.success and not step.last:
-        step = env.step(np.clip(expert.get_action(step.state.astype(np.float64)), -1.0, 1.0))
-    return step.frame, bool(step.success)
+        step = env.step(np.clip(expert.get_action(step.state.astype(np.float64)), -1.0, 1.0), render=False)
+    return env.render(), bool(step.success)
 
 
 def read_goal(file: Path, size: int) -> np.ndarray | None:
