@@ -5,11 +5,10 @@ A provider family lives in one small module; importing `priorzoo.priors` imports
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import os
 
 from priorzoo.errors import UsageError, unknown
 from priorzoo.priors.base import KINDS, Prior
