@@ -8,7 +8,8 @@ Prints, all measured in this one process (so the ratios share the machine's load
      one update per 2 agent steps, n-step 3, action repeat 2 — target: >= 2x SB3; also with
      --bf16, and with the default learned priors (which read rendered frames);
   2. per-agent-step costs: env step, render, priors (each kind), act, replay sample, update;
-     the policy prior's share of a state training step (target <= 5%);
+     the policy prior's share of a state training step (target <= 5%), and the share of the
+     update spent in matrix-multiply kernels (what bounds the ratio in part 1);
   3. pixel DrQ-v2 updates/s at batch 256, fp32 and bf16 autocast + channels_last, and env
      frames/s with 84x84 rendering.
 Requires the `baselines` extra (stable-baselines3) for part 1's comparison.
@@ -110,6 +111,19 @@ def breakdown(tr: Trainer) -> dict[str, float]:
     return costs
 
 
+def matmul_share(tr: Trainer, updates: int = 50) -> float:
+    """Fraction of the update's CPU time spent in matrix-multiply kernels (torch profiler)."""
+    from torch.profiler import profile
+
+    batch = tr.replay.sample(256)
+    with profile() as prof:
+        for _ in range(updates):
+            tr.agent.update(batch, 10**6)
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    return sum(e.self_cpu_time_total for e in events if e.key in ("aten::mm", "aten::addmm", "aten::bmm")) / total
+
+
 def pixel_costs() -> dict[str, float]:
     out = {}
     for bf16 in (False, True):
@@ -163,6 +177,7 @@ def main() -> None:
         print(f"   {name:<48} {sec * 1e3:8.3f} ms   {per_step / step:6.1%}")
     print(f"   (one training step = {step * 1e3:.3f} ms; update and sample happen every "
           f"{tr.cfg.update_every_steps} steps)")
+    print(f"   share of the update in matmul kernels: {matmul_share(tr):.0%} (the same FLOPs as SB3's TD3)")
 
     if not args.skip_pixels:
         print("\n3. pixel scale")
