@@ -4,12 +4,13 @@
 
 Runs (2 seeds each): DrQ-v2 with Meta-World's dense reward on drawer-close and
 button-press-topdown, the latter also with one update per agent step and lr 3e-4 (with the
-defaults it stalls a few cm in front of the button, see summary.md); FAC on drawer-open with the
-discretized scripted expert as policy prior, no value prior and the ground-truth 0/1 success
-prior, at the paper's alpha = 100 and at the stabilising alpha = 1. Re-running resumes unfinished runs and skips finished ones. Prints a
-table and writes `summary.md` (with the critic's late Q and loss, and the actor's squared distance
-to the prior: alpha = 100 inflates Q); commit `*/config.json`, `*/eval.csv`, `*/train.csv`
-(not replay/ or checkpoints).
+defaults the hand reaches the button but never presses it: reports/learning/README.md); FAC on
+drawer-open with the discretized scripted expert as policy prior, no value prior and the
+ground-truth 0/1 success prior, at the paper's alpha = 100 and at the stabilising alpha = 1.
+Re-running resumes unfinished runs and skips finished ones. Prints a table and writes
+`summary.md` (with the critic's late Q and loss, and the actor's squared distance to the prior:
+alpha = 100 inflates Q); commit `*/config.json`, `*/eval.csv`, `*/train.csv` (not replay/ or
+checkpoints).
 """
 
 from __future__ import annotations
