@@ -29,6 +29,7 @@ import torch
 from priorzoo.agent.drqv2 import AgentConfig, DrQV2Agent
 from priorzoo.config import make_config
 from priorzoo.envs import MetaWorldEnv
+from priorzoo.priors.base import OBS_KEYS
 from priorzoo.tasks import get_task
 from priorzoo.train import Trainer, episode_seed
 
@@ -100,7 +101,7 @@ def breakdown(tr: Trainer) -> dict[str, float]:
         s = env.step(action) if not s.last else env.reset(1)
 
     ep, _ = tr.run_episode(episode_seed(0, 0, 10**6), train=True)
-    obs = {k: ep[k] for k in ("state", "success", "frame") if k in ep}  # priors see whole episodes
+    obs = {k: ep[k] for k in OBS_KEYS if k in ep}  # priors see whole episodes
     costs = {"env step": per_call(env_step, 2000)}
     for kind, prior in tr.priors.items():
         costs[f"prior {kind} ({tr.cfg.priors[kind]})"] = per_call(lambda: prior(obs), 50) / len(ep["state"])

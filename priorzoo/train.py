@@ -30,6 +30,7 @@ from priorzoo.envs import ACTION_DIM, STATE_DIM, MetaWorldEnv, Step
 from priorzoo.errors import UsageError
 from priorzoo.locks import DirLock
 from priorzoo.priors import PriorSet, needs_of, parse_spec
+from priorzoo.priors.base import OBS_KEYS
 from priorzoo.tasks import get_task
 
 CHECKPOINT = "checkpoint.pt"
@@ -63,7 +64,6 @@ class Trainer:
         self.needs = PriorSet.needs(specs)
         self.env = MetaWorldEnv(self.task, cfg.seed, render=self.renders, action_repeat=cfg.action_repeat,
                                 image_size=cfg.image_size, layout=cfg.layout)  # fmt: skip
-        self.frame_readers = [str(s) for s in specs.values() if "frame" in needs_of(s)]
         self.priors = PriorSet.build(specs, self.task, cfg.seed)
         torch.manual_seed(cfg.seed)
         pixels = cfg.obs == "pixels"
@@ -131,7 +131,7 @@ class Trainer:
         if train:
             # The agent acts without the priors and replay only samples finished episodes, so the
             # priors see the whole episode in one batch: one network call instead of one per step.
-            episode.update(self.priors({k: episode[k] for k in ("state", "success", "frame") if k in episode}))
+            episode.update(self.priors({k: episode[k] for k in OBS_KEYS if k in episode}))
         return episode, metrics
 
     def frames_of(self, steps_done: int) -> int:
@@ -158,8 +158,9 @@ class Trainer:
             with DirLock(self.out, "training run"):
                 self.check_config()
                 if self.renders and self.cfg.obs == "state" and self.show_progress:  # after any usage error
+                    readers = [s for s in self.cfg.priors.values() if "frame" in needs_of(parse_spec(s))]
                     print(f"note: rendering {self.cfg.image_size}x{self.cfg.image_size} frames for "
-                          f"{', '.join(self.frame_readers)} (the agent itself sees the state)", file=sys.stderr)
+                          f"{', '.join(readers)} (the agent itself sees the state)", file=sys.stderr)
                 self.resume()
                 return self._train()
         finally:  # free the GL context now: at interpreter exit its teardown prints EGL errors

@@ -35,8 +35,10 @@ STATE_PRIORS = ("policy=discretized", "value=none", "success=env")
 
 
 def with_state_priors(priors: tuple[str, ...], method: str = "fac") -> tuple[str, ...]:
-    named = {p.split("=")[0] for p in priors}
-    return tuple(priors) + tuple(p for p in STATE_PRIORS if p.split("=")[0] not in named and method == "fac")
+    from priorzoo.priors import parse_spec
+
+    named = {parse_spec(p).kind for p in priors}
+    return tuple(priors) + tuple(p for p in STATE_PRIORS if parse_spec(p).kind not in named and method == "fac")
 
 
 def tiny_config(task: str = "drawer-close", **overrides):

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from conftest import ROOT, run_cli
 from priorzoo.config import make_config
@@ -63,4 +62,4 @@ def test_a_run_with_the_defaults_stores_every_prior_output(tmp_path):
             goal = vip.read_goal(cache / "goals" / f"{vip.goal_key(keys, episode_seed(3, 0, i))}.png", 84)
             value.goal = value.embed(goal[None])[0]
             np.testing.assert_allclose(ep["prior_value"], value({"frame": ep["frame"]}), atol=1e-4)
-            assert np.ptp(ep["prior_value"]) > 0 and torch.all(torch.as_tensor(ep["prior_value"]) < 0)
+            assert np.ptp(ep["prior_value"]) > 0 and (ep["prior_value"] < 0).all()
