@@ -41,6 +41,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from priorzoo.checks import existing_dir
 from priorzoo.errors import UsageError
 from priorzoo.priors.base import KINDS
 
@@ -177,6 +178,30 @@ def load_prior_checkpoint(
     return module.eval(), config
 
 
+def peek_folder(folder: str | os.PathLike, kind: str | None = None, name: str | None = None) -> str:
+    """One line on a checkpoint folder from config.json and the safetensors header alone."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        what = "a file" if folder.is_file() else "not found"
+        raise UsageError(f"'{folder}' is {what}; a prior checkpoint is a folder ({', '.join(FILES)})")
+    config = read_config(folder, kind, name)
+    path = folder / WEIGHTS_NAME
+    if not path.is_file():
+        raise UsageError(f"'{folder}' has no {WEIGHTS_NAME}")
+    try:  # safetensors: 8-byte little-endian header length, then a JSON header
+        with open(path, "rb") as f:
+            size = int.from_bytes(f.read(8), "little")
+            if not 0 < size <= min(path.stat().st_size - 8, 100_000_000):
+                raise ValueError(f"header length {size}")
+            header = json.loads(f.read(size))
+        shapes = [v["shape"] for k, v in header.items() if k != "__metadata__"]
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as e:
+        raise UsageError(f"'{path}' is not a safetensors file ({e})") from None
+    params = sum(math.prod(shape) for shape in shapes)
+    return (f"{config['kind']}={config['name']} checkpoint, {len(shapes)} tensors ({params:,} values), "
+            f"tasks {', '.join(config['tasks'])}")  # fmt: skip
+
+
 def read_weights(folder: Path) -> dict[str, torch.Tensor]:
     from safetensors import SafetensorError
     from safetensors.torch import load_file
@@ -248,9 +273,7 @@ def validate_folder(folder: str | os.PathLike) -> tuple[dict, list[tuple[str, in
     Checks: config valid, weights are a non-empty safetensors file, a card
     with parsable YAML metadata naming `library_name: priorzoo`. Other files are not looked at.
     """
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise UsageError(f"checkpoint folder '{folder}' not found")
+    folder = existing_dir(Path(folder), "checkpoint folder")
     config = read_config(folder)
     missing = [f for f in FILES if not (folder / f).is_file()]
     if missing:

@@ -9,6 +9,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from priorzoo.checks import NON_NEGATIVE, POSITIVE, SEED, SEED_MAX
 from priorzoo.errors import UsageError
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, no_args_is_help=True,
@@ -34,17 +35,18 @@ def train(
     obs: Annotated[str, typer.Option(help="what the agent sees: state or pixels")] = "pixels",
     method: Annotated[str, typer.Option(help="fac, drqv2 (dense reward) or drqv2-success (0/1 reward)")] = "fac",
     prior: PriorOpt = None,
-    frames: Annotated[int, typer.Option(help="environment frames to train for")] = 1_000_000,
-    seed: Annotated[int, typer.Option()] = 1,
+    frames: Annotated[int, typer.Option(help="environment frames to train for", callback=POSITIVE)] = 1_000_000,
+    seed: Annotated[int, typer.Option(help=f"0 to {SEED_MAX}", callback=SEED)] = 1,
     out: Annotated[Optional[Path], typer.Option(help="run directory (resumed if it exists)")] = None,
-    alpha: Annotated[Optional[float], typer.Option(help="weight of the success prior (paper: 100)")] = None,
-    beta: Annotated[Optional[float], typer.Option(help="weight of the policy-prior term (paper: 1)")] = None,
-    eval_every: Annotated[int, typer.Option(help="frames between evaluations")] = 10_000,
-    eval_episodes: Annotated[int, typer.Option()] = 20,
+    alpha: Annotated[Optional[float], typer.Option(help="weight of the success prior (paper: 100)", callback=NON_NEGATIVE)] = None,
+    beta: Annotated[Optional[float], typer.Option(help="weight of the policy-prior term (paper: 1)", callback=NON_NEGATIVE)] = None,
+    preset: Annotated[Optional[str], typer.Option(help="FAC's settings: paper (the seed paper's FAC; default for pixels) or cpu (default for state)")] = None,
+    eval_every: Annotated[int, typer.Option(help="frames between evaluations", callback=POSITIVE)] = 10_000,
+    eval_episodes: Annotated[int, typer.Option(callback=POSITIVE)] = 20,
     layout: Annotated[str, typer.Option(help="random (new layout per episode) or fixed")] = "random",
     bf16: Annotated[bool, typer.Option(help="bf16 autocast + channels_last for the pixel encoder")] = False,
     device: Annotated[str, typer.Option(help="auto, cpu, cuda, cuda:1, ...")] = "auto",
-    threads: Annotated[int, typer.Option(help="torch threads (0: torch's default)")] = 0,
+    threads: Annotated[int, typer.Option(help="torch threads (0: torch's default)", callback=NON_NEGATIVE)] = 0,
     set_: Annotated[Optional[list[str]], typer.Option("--set", help="KEY=VALUE for other hyperparameters, e.g. lr=3e-4 (repeatable)")] = None,
 ) -> None:
     """Train FAC or a baseline on one task; resumes if --out holds a run with the same config."""
@@ -56,7 +58,7 @@ def train(
 
     get_task(task)
     settings = parse_settings(set_ or [])
-    cfg = make_config(task, obs=obs, method=method, priors=tuple(prior or ()), alpha=alpha, beta=beta,
+    cfg = make_config(task, obs=obs, method=method, priors=tuple(prior or ()), alpha=alpha, beta=beta, preset=preset,
                       frames=frames, seed=seed, eval_every_frames=eval_every, checkpoint_every_frames=eval_every,
                       eval_episodes=eval_episodes, layout=layout, bf16=bf16, device=device, **settings)  # fmt: skip
     if threads:
@@ -88,33 +90,38 @@ def priors_show(spec: Annotated[str, typer.Argument(help="KIND=SPEC")]) -> None:
 
     s = parse_spec(spec)
     validate(s)
-    print(f"spec      {s}")
     if s.name == "none":
-        print("          switched off")
+        print(f"spec      {s}\n          switched off")
         return
     p = get_provider(s)
-    for param, value in zip(p.params, resolve_params(s, p)):
-        print(f"{param.name:<9} {value:g}{param.unit}")
+    lines = [f"spec      {s}"]
+    lines += [f"{param.name:<9} {value:g}{param.unit}" for param, value in zip(p.params, resolve_params(s, p))]
     if p.wraps:
-        print(f"base      {base_spec(s)}")
+        lines.append(f"base      {base_spec(s)}")
     if p.checkpoint:
-        print(f"source    {s.source or f'{source_of(s, p)} (shipped)'}")
-    print(f"needs     {', '.join(sorted(needs_of(s))) or '-'}")
-    print(f"about     {p.description}")
+        path = source_of(s, p)
+        lines.append(f"source    {s.source or f'{path} (shipped)'}")
+        lines.append(f"holds     {p.peek(path)}")  # its header only; not a checkpoint: UsageError
+    lines.append(f"needs     {', '.join(sorted(needs_of(s))) or '-'}")
+    lines.append(f"about     {p.description}")
+    print("\n".join(lines))
 
 
 @priors_app.command("eval")
 def priors_eval(
     spec: Annotated[list[str], typer.Argument(help="one or more KIND=SPEC")],
     task: Annotated[list[str], typer.Option("--task", "-t", help="task (repeatable); default: the paper's 8")] = None,
-    episodes: Annotated[int, typer.Option(help="episodes per measurement")] = 20,
-    seed: Annotated[int, typer.Option()] = 0,
+    episodes: Annotated[int, typer.Option(help="episodes per measurement", callback=POSITIVE)] = 20,
+    seed: Annotated[int, typer.Option(help=f"0 to {SEED_MAX}", callback=SEED)] = 0,
     out: Annotated[Optional[Path], typer.Option(help="CSV to write (resumes rows already there)")] = None,
 ) -> None:
     """Measure priors on their own: success alone, value-progress correlation, FP/FN rates."""
+    from priorzoo.checks import writable_file
     from priorzoo.priors.quality import markdown, quality_table
     from priorzoo.tasks import PAPER_TASKS
 
+    if out is not None:
+        writable_file(out, "quality CSV")
     table = quality_table(spec, task or list(PAPER_TASKS), episodes, seed, csv=out)
     print(markdown(table))
     if out:
@@ -126,11 +133,11 @@ def bench(
     suite: Annotated[Optional[str], typer.Argument(help="suite name in benchmarks/suites or a .toml path")] = None,
     prior: PriorOpt = None,
     tasks: Annotated[Optional[str], typer.Option(help="comma-separated tasks (default: the suite's)")] = None,
-    seeds: Annotated[Optional[int], typer.Option(help="seeds per task x variant")] = None,
-    frames: Annotated[Optional[int], typer.Option(help="frames per run")] = None,
+    seeds: Annotated[Optional[int], typer.Option(help="seeds per task x variant", callback=POSITIVE)] = None,
+    frames: Annotated[Optional[int], typer.Option(help="frames per run", callback=POSITIVE)] = None,
     obs: Annotated[Optional[str], typer.Option(help="state or pixels (default: the scale's)")] = None,
     scale: Annotated[Optional[str], typer.Option(help="paper or cpu (default: paper with a GPU, else cpu)")] = None,
-    workers: Annotated[int, typer.Option(help="parallel runs")] = 2,
+    workers: Annotated[int, typer.Option(help="parallel runs", callback=POSITIVE)] = 2,
     executor: Annotated[str, typer.Option(help="local (process pool) or ray")] = "local",
     address: Annotated[Optional[str], typer.Option(help="Ray cluster address (default: a local Ray)")] = None,
     out: Annotated[Optional[Path], typer.Option(help="results directory (re-running resumes it)")] = None,
@@ -140,13 +147,12 @@ def bench(
     import torch
 
     from priorzoo.bench.executors import EXECUTORS, execute
+    from priorzoo.checks import writable_dir
     from priorzoo.bench.store import prior_lines, write_bench_report, write_results
     from priorzoo.bench.suite import DEFAULT_SUITE, expand, load_suite
     from priorzoo.errors import unknown
     from priorzoo.locks import DirLock
 
-    if workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {workers}")
     if executor not in EXECUTORS:  # before --out is created
         raise unknown("executor", executor, EXECUTORS)
     s = load_suite(suite or DEFAULT_SUITE)
@@ -160,7 +166,7 @@ def bench(
         for r in runs:
             print(f"  {r.label:<60} {r.config.obs} {r.config.frames} frames  {' '.join(r.config.priors.values())}")
         return
-    out.mkdir(parents=True, exist_ok=True)
+    writable_dir(out, "bench directory")
     with DirLock(out, "bench"):
         failed = execute(runs, out, workers, executor, address)
         results = write_results(out, runs)
@@ -185,7 +191,9 @@ def figures(
 ) -> None:
     """Render success-rate curves, frames-to-threshold, IQM and improvement tables, and a report."""
     from priorzoo.bench.store import write_bench_report
+    from priorzoo.report.report import load_results
 
+    load_results(results)  # a missing or malformed table fails before anything is written
     print(f"report: {write_bench_report(results, out=out or Path('reports') / 'figures')}")
 
 
@@ -207,8 +215,11 @@ def main() -> None:
     except typer.Exit as e:
         sys.exit(e.exit_code)
     except typer.TyperException as e:  # typer's own usage errors (unknown option, bad type, ...)
-        e.show()
-        sys.exit(e.exit_code)
+        message = e.format_message() if hasattr(e, "format_message") else str(e)
+        ctx = getattr(e, "ctx", None)
+        hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+        print(f"error: {message}{hint}", file=sys.stderr)
+        sys.exit(getattr(e, "exit_code", 2))
     if code == 130:
         print("interrupted; progress up to the last checkpoint is kept", file=sys.stderr)
     sys.exit(code if isinstance(code, int) else 0)

@@ -17,7 +17,9 @@ the trainer uses the same env for training and evaluation episodes for this reas
 
 from __future__ import annotations
 
+import atexit
 import os
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +32,27 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 STATE_DIM = 39
 ACTION_DIM = 4
 LAYOUTS = ("random", "fixed")
+
+# Rendering envs still open when the interpreter exits are closed by an `atexit` handler while
+# the GL bindings still work: left to the garbage collector at shutdown, MuJoCo's renderer and GL
+# context finalisers find them torn down and print tracebacks after the program's last line.
+# The handler is registered after MuJoCo's first GL context exists, because MuJoCo registers its
+# own `eglTerminate` then and atexit runs handlers last-in, first-out.
+_OPEN: weakref.WeakSet[MetaWorldEnv] = weakref.WeakSet()
+_exit_handler_registered = False
+
+
+def _close_open_envs() -> None:
+    for env in list(_OPEN):
+        env.close()
+
+
+def _track(env: MetaWorldEnv) -> None:
+    global _exit_handler_registered
+    _OPEN.add(env)
+    if not _exit_handler_registered:
+        atexit.register(_close_open_envs)
+        _exit_handler_registered = True
 
 
 @dataclass
@@ -79,6 +102,7 @@ class MetaWorldEnv:
             env.model.light_castshadow[:] = 0
             env.model.mat_reflectance[:] = 0
             self._renderer = mujoco.Renderer(env.model, image_size, image_size)
+            _track(self)
 
     @property
     def renders(self) -> bool:
@@ -123,6 +147,8 @@ class MetaWorldEnv:
         return self._env
 
     def close(self) -> None:
+        """Free the renderer and its GL context now (safe to call twice)."""
+        _OPEN.discard(self)
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

@@ -27,6 +27,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from priorzoo.checks import writable_dir
 from priorzoo.checkpoint import FILES, validate_folder
 from priorzoo.errors import UsageError
 
@@ -37,6 +38,9 @@ _SHA = re.compile(r"^[0-9a-f]{40}$")
 
 RESOLVED_SOURCES: dict[str, str] = {}  # "hf:ORG/NAME@REV" -> the commit sha it resolved to
 _RESOLVED_PATHS: dict[str, Path] = {}
+# "hf:ORG/NAME@REV" -> the commit this process must load for it, whatever REV names now: a bench
+# resolves each source once in its parent and pins it in every worker (`pin_sources`)
+_PINS: dict[str, str] = {}
 
 
 # ---- names ------------------------------------------------------------------------------------
@@ -69,10 +73,22 @@ def parse_hub_source(text: str) -> tuple[str, str | None]:
 
 
 def pinned_source(text: str) -> str:
-    """`hf:ORG/NAME@<commit sha>` for a source resolved in this process (else the text itself)."""
-    if text not in RESOLVED_SOURCES:
-        return text
-    return f"{PREFIX}{parse_hub_source(text)[0]}@{RESOLVED_SOURCES[text]}"
+    """`hf:ORG/NAME@<commit sha>` for a source resolved or pinned in this process (else the text)."""
+    sha = RESOLVED_SOURCES.get(text) or _PINS.get(text)
+    return text if sha is None else f"{PREFIX}{parse_hub_source(text)[0]}@{sha}"
+
+
+def is_commit(revision: str | None) -> bool:
+    return revision is not None and bool(_SHA.match(revision))
+
+
+def pin_sources(pins: dict[str, str]) -> None:
+    """From now on, load each source `text` at commit `pins[text]` (resolved once by the caller),
+    so that every process of a bench uses the same commit even if the branch moves meanwhile."""
+    for text, sha in pins.items():
+        if not is_commit(sha):
+            raise UsageError(f"pin for '{text}' is not a commit sha: '{sha}'")
+        _PINS[text] = sha
 
 
 def endpoint() -> str:
@@ -93,7 +109,7 @@ def resolve_hub_source(text: str) -> tuple[Path, str]:
     if text in _RESOLVED_PATHS and _RESOLVED_PATHS[text].is_dir():
         return _RESOLVED_PATHS[text], RESOLVED_SOURCES[text]
     repo_id, revision = parse_hub_source(text)
-    path, sha = pull(repo_id, revision)
+    path, sha = pull(repo_id, _PINS.get(text, revision))
     RESOLVED_SOURCES[text], _RESOLVED_PATHS[text] = sha, path
     return path, sha
 
@@ -110,6 +126,8 @@ def pull(repo_id: str, revision: str | None = None, out: str | os.PathLike | Non
     check_repo_id(repo_id)
     if revision is not None and not _REVISION.match(revision):
         raise UsageError(f"bad Hub revision '{revision}'")
+    if out is not None:  # before the download: a bad --out must not cost one
+        writable_dir(Path(out), "--out folder")
     with hub_errors("pull", repo_id, revision):
         snapshot = Path(snapshot_download(repo_id, revision=revision, library_name="priorzoo"))
     sha = snapshot.name
@@ -118,7 +136,6 @@ def pull(repo_id: str, revision: str | None = None, out: str | os.PathLike | Non
     if out is None:
         return snapshot, sha
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     for src in sorted(snapshot.rglob("*")):
         if src.is_file():
             dst = out / src.relative_to(snapshot)

@@ -25,17 +25,19 @@ import torch
 
 from priorzoo.agent.drqv2 import DrQV2Agent
 from priorzoo.agent.replay import Replay, stack_indices, transition_rewards
+from priorzoo.checks import writable_dir
 from priorzoo.config import TrainConfig
 from priorzoo.envs import ACTION_DIM, STATE_DIM, MetaWorldEnv, Step
 from priorzoo.errors import UsageError
 from priorzoo.locks import DirLock
 from priorzoo.priors import PriorSet, needs_of, parse_spec
-from priorzoo.priors.base import OBS_KEYS
+from priorzoo.priors.base import KINDS, OBS_KEYS
 from priorzoo.tasks import get_task
 
 CHECKPOINT = "checkpoint.pt"
 EVAL_FIELDS = ["frame", "step", "episode", "success_rate", "return", "wall_time"]
-TRAIN_FIELDS = ["frame", "episode", "success", "return", "reward", "critic_loss", "q", "prior_gap", "fps"]
+TRAIN_FIELDS = ["frame", "episode", "success", "return", "reward", "critic_loss", "q", "prior_gap", "prior_acts",
+                "fps"]  # fmt: skip
 
 
 def episode_seed(run_seed: int, split: int, index: int) -> int:
@@ -62,9 +64,14 @@ class Trainer:
         self.task = get_task(cfg.task)
         specs = {k: parse_spec(v) for k, v in cfg.priors.items()}
         self.needs = PriorSet.needs(specs)
+        writable_dir(self.out, "run directory")  # a bad --out fails here, before any env, renderer or prior exists
         self.env = MetaWorldEnv(self.task, cfg.seed, render=self.renders, action_repeat=cfg.action_repeat,
                                 image_size=cfg.image_size, layout=cfg.layout)  # fmt: skip
-        self.priors = PriorSet.build(specs, self.task, cfg.seed)
+        try:
+            self.priors = PriorSet.build(specs, self.task, cfg.seed)
+        except BaseException:  # a bad checkpoint, Ctrl-C while loading: free the renderer now
+            self.env.close()
+            raise
         torch.manual_seed(cfg.seed)
         pixels = cfg.obs == "pixels"
         obs_shape = (3 * cfg.frame_stack, cfg.image_size, cfg.image_size) if pixels else (STATE_DIM,)
@@ -101,21 +108,30 @@ class Trainer:
     def run_episode(self, seed: int, train: bool) -> tuple[dict[str, np.ndarray], dict[str, float]]:
         if train:
             self.priors.begin_episode(self.env, seed)
+        # the agent acts on the policy prior (an extension): ask it at every step, and store
+        # exactly what it answered; otherwise it runs once, batched, on the finished episode
+        per_step = train and self.agent.acts_on_prior and self.priors.policy is not None
         s = self.env.reset(seed)
         rows: list[dict] = []
         frames: list[np.ndarray] = []
         metrics: dict[str, float] = {}
+        acted = 0  # steps that acted with the policy prior's action
         while True:
             if s.frame is not None:
                 frames.append(s.frame)
             row = {"state": s.state, "env_reward": s.reward, "success": s.success}
             if s.frame is not None:
                 row["frame"] = s.frame
+            if per_step:
+                obs = {k: np.asarray(row[k])[None] for k in OBS_KEYS if k in row}
+                row["prior_action"] = self.priors(obs, kinds=("policy",))["prior_action"][0]
             rows.append(row)
             if s.last:
                 break
-            action = self.agent.act(self.agent_obs(frames, s), self.c.step, eval_mode=not train)
+            action = self.agent.act(self.agent_obs(frames, s), self.c.step, eval_mode=not train,
+                                    prior_action=row.get("prior_action"))  # fmt: skip
             row["action"] = action
+            acted += self.agent.acted_on_prior
             if train:
                 self.c.step += 1
                 if self.c.step * self.cfg.action_repeat >= self.cfg.num_seed_frames and \
@@ -124,14 +140,16 @@ class Trainer:
             s = self.env.step(action)
             if train:
                 self.c.frame += self.frames_of(len(rows))
+        metrics = {**metrics, "prior_acts": acted / max(1, len(rows) - 1)}
         rows[-1]["action"] = np.zeros(ACTION_DIM, np.float32)
         episode = {k: np.stack([np.asarray(r.get(k, 0.0), dtype) for r in rows])
                    for k, (_, dtype) in self.fields().items()}  # fmt: skip
         episode["action"] = np.stack([r["action"] for r in rows]).astype(np.float32)
         if train:
-            # The agent acts without the priors and replay only samples finished episodes, so the
-            # priors see the whole episode in one batch: one network call instead of one per step.
-            episode.update(self.priors({k: episode[k] for k in OBS_KEYS if k in episode}))
+            # Replay only samples finished episodes, so the priors nothing acted on see the whole
+            # episode in one batch: one network call instead of one per step.
+            kinds = ("value", "success") if per_step else KINDS
+            episode.update(self.priors({k: episode[k] for k in OBS_KEYS if k in episode}, kinds=kinds))
         return episode, metrics
 
     def frames_of(self, steps_done: int) -> int:
@@ -153,7 +171,6 @@ class Trainer:
 
     # ---- the loop --------------------------------------------------------------------------
     def train(self) -> list[dict]:
-        self.prepare_dir()
         try:
             with DirLock(self.out, "training run"):
                 self.check_config()
@@ -200,7 +217,7 @@ class Trainer:
         reward = float(np.sum(transition_rewards(ep, self.replay.reward)))
         return {"frame": self.c.frame, "episode": self.c.episode, "success": float(ep["success"].max()),
                 "return": float(ep["env_reward"].sum()), "reward": round(reward, 4),
-                **{k: round(metrics.get(k, float("nan")), 5) for k in ("critic_loss", "q", "prior_gap")},
+                **{k: round(metrics.get(k, float("nan")), 5) for k in ("critic_loss", "q", "prior_gap", "prior_acts")},
                 "fps": round(fps, 1)}  # fmt: skip
 
     def _on_sigint(self, signum, frame) -> None:
@@ -211,15 +228,6 @@ class Trainer:
               file=sys.stderr)
 
     # ---- run directory, checkpoint, resume ----------------------------------------------
-    def prepare_dir(self) -> None:
-        try:
-            self.out.mkdir(parents=True, exist_ok=True)
-            probe = self.out / ".write-test"
-            probe.write_text("")
-            probe.unlink()
-        except OSError as e:
-            raise UsageError(f"cannot write to run directory '{self.out}': {e.strerror}") from None
-
     def check_config(self) -> None:
         cfg_path = self.out / "config.json"
         if cfg_path.exists():

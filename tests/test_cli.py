@@ -51,6 +51,76 @@ def test_unwritable_out(tmp_path):
     assert_usage_error(res, str(out))
 
 
+def test_error_after_the_renderer_exists(tmp_path):
+    """A bad checkpoint is found once the rendering env is built: still one line (the renderer is
+    closed before exit, not left to the interpreter's shutdown, where EGL teardown fails)."""
+    garbage = tmp_path / "garbage.safetensors"
+    garbage.write_bytes(b"not a checkpoint")
+    res = run_cli("train", "--task", "drawer-close", "--obs", "state", "--prior", f"value=vip@{garbage}",
+                  "--out", str(tmp_path / "r"))  # fmt: skip
+    assert_usage_error(res, str(garbage), "not a torch checkpoint")
+
+
+def test_unclosed_renderer_is_closed_at_exit():
+    """A script that never closes its rendering env exits without GL teardown tracebacks."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT, subprocess_env
+
+    code = ("from priorzoo.envs import MetaWorldEnv; from priorzoo.tasks import get_task; "
+            "env = MetaWorldEnv(get_task('drawer-close'), 0, render=True); env.reset(1); print(env.render().shape)")  # fmt: skip
+    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=subprocess_env(), capture_output=True,
+                         text=True, timeout=120)  # fmt: skip
+    assert res.returncode == 0 and res.stdout.strip() == "(3, 84, 84)", res.stderr[-2000:]
+    assert res.stderr.strip() == "", res.stderr[-2000:]
+
+
+# Every command checks its numbers and paths before any work: one line naming the value and what
+# is accepted, exit code 2.
+BAD_INPUT = [
+    (("train", "--obs", "state", "--seed", "-1"), ("--seed -1", "0 to 4294967295")),
+    (("train", "--obs", "state", "--seed", "4294967296"), ("4294967296", "0 to 4294967295")),
+    (("train", "--obs", "state", "--eval-episodes", "0"), ("--eval-episodes 0", ">= 1")),
+    (("train", "--obs", "state", "--alpha", "-1"), ("--alpha -1", ">= 0")),
+    (("train", "--obs", "state", "--set", "discount=1.5"), ("discount 1.5", "0 to 1")),
+    (("train", "--obs", "state", "--set", "lr=0"), ("lr 0", "> 0")),
+    (("bench", "--seeds", "0"), ("--seeds 0", ">= 1")),
+    (("bench", "--frames", "-5"), ("--frames -5", ">= 1")),
+    (("bench", "--workers", "0"), ("--workers 0", ">= 1")),
+    (("priors", "eval", "policy=expert", "--episodes", "0"), ("--episodes 0", ">= 1")),
+    (("priors", "eval", "policy=expert", "--seed", "-3"), ("--seed -3", "0 to 4294967295")),
+    (("priors", "eval", "policy=expert", "--out", "{tmp}"), ("is a directory",)),
+    (("priors", "show", "value=vip@{garbage}"), ("garbage.safetensors", "not a torch checkpoint")),
+    (("priors", "show", "value=oracle@{tmp}"), ("not a run directory",)),
+    (("priors", "show", "policy=distilled@{tmp}"), ("not a prior checkpoint folder",)),
+    (("distill", "data", "--seed", "-1"), ("--seed -1", "0 to 4294967295")),
+    (("distill", "data", "--noisy", "-2"), ("--noisy -2", ">= 0")),
+    (("distill", "data", "--out", "{file}/data"), ("cannot write to data directory", "Not a directory")),
+    (("distill", "idm", "--epochs", "0"), ("--epochs 0", ">= 1")),
+    (("distill", "idm", "--lr", "0"), ("--lr 0", "> 0")),
+    (("distill", "idm", "--val-fraction", "1"), ("--val-fraction 1", "excluding 1")),
+    (("distill", "idm", "--out", "{file}/idm"), ("cannot write to checkpoint folder",)),
+    (("distill", "vip", "--gamma", "0"), ("--gamma 0", "0 to 1 (excluding 0)")),
+    (("distill", "policy", "--threads", "0"), ("--threads 0", ">= 1")),
+    (("publish", "{file}", "--repo", "org/name"), ("is a file; expected a directory",)),
+    (("pull", "org/name", "--out", "{file}/pulled"), ("cannot write to --out folder",)),
+    (("figures", "{tmp}/missing.csv"), ("no results file",)),
+]
+
+
+@pytest.mark.parametrize("args,words", BAD_INPUT, ids=[" ".join(a[:3]) for a, _ in BAD_INPUT])
+def test_bad_input_is_one_line(tmp_path, args, words):
+    garbage, blocker = tmp_path / "garbage.safetensors", tmp_path / "file"
+    garbage.write_bytes(b"\x00" * 64)
+    blocker.write_text("a file, not a directory")
+    before = sorted(p.name for p in tmp_path.iterdir())
+    args = [a.format(tmp=tmp_path, garbage=garbage, file=blocker) for a in args]
+    res = run_cli(*args, timeout=60)
+    assert_usage_error(res, *words)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing was written
+
+
 @pytest.mark.parametrize("spec,words", [
     ("policy=discretized-150", ("150", "out of range")),
     ("polcy=expert", ("polcy", "did you mean 'policy'")),
@@ -97,8 +167,10 @@ def test_make_config_mistakes():
     with pytest.raises(UsageError, match="did you mean 'drqv2'"):
         make_config("drawer-close", method="drqv2x")
     for name in ("frames", "eval_every_frames", "eval_episodes", "batch_size"):
-        with pytest.raises(UsageError, match="must be positive"):
+        with pytest.raises(UsageError, match="0 is out of range; accepted: >= 1"):
             make_config("drawer-close", obs="state", **{name: 0})
+    with pytest.raises(UsageError, match="--seed -1 is out of range"):  # the Python API checks too
+        make_config("drawer-close", obs="state", seed=-1)
     cfg = make_config("drawer-close", obs="state", priors=("policy=none",))
     assert cfg.agent.beta == 0.0 and cfg.priors["policy"] == "policy=none"
     cfg = make_config("drawer-close", obs="state", method="drqv2")

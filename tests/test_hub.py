@@ -416,8 +416,13 @@ def test_local_hub_pull_load_offline_and_errors(olah_hub):
     assert on["out_files"] == sorted(FILES)
     assert on["registry"] == {"resolved": shas["v1"], "pinned": f"hf:{REPO}@{shas['v1']}", "values_equal": True}
     assert on["card"] == {"library_name": "priorzoo", "value_spearman": 0.75}
-    # a bench row records the exact commit its Hub prior resolved to
-    assert on["bench_sources"] == [{"value": f"hf:{REPO}@{shas['v1']}"}]
+    # a bench resolves `@main` once, in its parent: the branch moved (to v1) before any worker
+    # started, yet every run recorded, and loaded, the commit main named at the start (v2)
+    bench = on["bench"]
+    assert bench["failed"] == 0 and bench["moved_to"] == shas["v1"], bench
+    assert bench["run_json"] == [{"value": f"hf:{REPO}@{shas['v2']}"}] * 2, bench
+    assert bench["rows"] == [json.dumps({"value": f"hf:{REPO}@{shas['v2']}"})], bench
+    assert bench["loaded"] == [["v2"], ["v2"]], bench
     err = on["errors"]
     assert err["revision"].startswith(f"revision 'nope' not found in '{REPO}'") and "tags: v1, v2" in err["revision"]
     assert err["repo"].startswith("repository 'org/missing' not found")
@@ -511,19 +516,47 @@ def _values(spec: str, folder: str) -> tuple[bool, object]:
     return bool(np.array_equal(hub({"state": states}), local({"state": states}))), hub
 
 
-def _bench_row_sources(source: str, root: Path) -> list[dict]:
-    """One tiny bench run with a Hub-sourced prior, run the way a bench worker runs it; the
-    `sources` column of the results table it produces."""
-    from priorzoo.bench.executors import run_one
+def _bench_through_the_pool(ctx: dict, root: Path) -> dict:
+    """Two tiny runs with `value=...@hf:org/tiny@main` through the real local (spawn) pool; the
+    branch moves to another commit right after the bench resolved it, before any worker starts.
+    Every run must record, and load, the commit main named when the bench started."""
+    from priorzoo import hub
+    from priorzoo.bench.executors import execute
     from priorzoo.bench.store import collect
     from priorzoo.bench.suite import RunSpec
     from priorzoo.config import make_config
 
-    cfg = make_config("drawer-close", obs="state", priors=(f"value={TEST_PRIOR}@{source}",), frames=250,
-                      eval_every_frames=250, checkpoint_every_frames=250, eval_episodes=1, hidden_dim=16,
-                      batch_size=8)  # fmt: skip
-    run_one(RunSpec("hubtest", "drawer-close", "FAC", 1, cfg), root, threads=1)
-    return [json.loads(s) for s in collect(root).sources.unique()]
+    shas, mirror = ctx["shas"], Path(ctx["base"]) / "mirrors" / "models" / REPO
+    priors = ("policy=discretized", f"value={TEST_PRIOR}@hf:{REPO}@main", "success=env")
+    runs = [RunSpec("hubpool", "drawer-close", "FAC", seed,
+                    make_config("drawer-close", obs="state", priors=priors, seed=seed, frames=250,
+                                eval_every_frames=250, checkpoint_every_frames=250, eval_episodes=1,
+                                hidden_dim=16, batch_size=8))
+            for seed in (1, 2)]  # fmt: skip
+    lines: list[str] = []
+
+    def log(line: str) -> None:
+        lines.append(line)
+        if "-> commit" in line:  # resolved by the bench: now the branch moves
+            _git(mirror, "update-ref", "refs/heads/main", shas["v1"])
+
+    try:
+        failed = execute(runs, root, workers=1, log=log)
+        moved_to = hub.pull(REPO, "main")[1]
+    finally:
+        _git(mirror, "update-ref", "refs/heads/main", shas["v2"])
+    nets = {v: load_prior_checkpoint(Path(ctx["folders"][v]), "value", TEST_PRIOR, build_net)[0] for v in ("v1", "v2")}
+    loaded = []
+    for run in runs:
+        episode = np.load(sorted((run.directory(root) / "replay").glob("*.npz"))[0])
+        with torch.no_grad():
+            values = {v: net(torch.as_tensor(episode["state"])).numpy() for v, net in nets.items()}
+        loaded.append([v for v, out in values.items() if np.allclose(out, episode["prior_value"], atol=1e-6)])
+    return {
+        "failed": failed, "moved_to": moved_to, "loaded": loaded, "log": lines,
+        "run_json": [json.loads((r.directory(root) / "run.json").read_text())["sources"] for r in runs],
+        "rows": sorted({s for s in collect(root).sources}),
+    }  # fmt: skip
 
 
 def scenario_online(ctx: dict) -> dict:
@@ -539,7 +572,7 @@ def scenario_online(ctx: dict) -> dict:
     source = f"hf:{REPO}@v1"
     equal, _ = _values(f"value={TEST_PRIOR}@{source}", folders["v1"])
     card = ModelCard.load(REPO)  # from the Hub (main)
-    bench_sources = _bench_row_sources(source, Path(ctx["base"]) / "bench")
+    bench = _bench_through_the_pool(ctx, Path(ctx["base"]) / "bench")
     errors = {
         "revision": _error(lambda: hub.pull(REPO, "nope")),
         "repo": _error(lambda: hub.pull("org/missing")),
@@ -556,7 +589,7 @@ def scenario_online(ctx: dict) -> dict:
         "card": {"library_name": card.data.library_name,
                  "value_spearman": {r.metric_type: r.metric_value for r in card.data.eval_results}["value_spearman"]},
         "errors": errors,
-        "bench_sources": bench_sources,
+        "bench": bench,
         "cli": {"pull_missing": _cli("pull", "org/missing"), "pull_ok": _cli("pull", f"{REPO}@v1"),
                 "publish_405": _cli("publish", folders["v1"], "--repo", "org/new")},
     }  # fmt: skip
@@ -604,6 +637,9 @@ def scenario_realhub(ctx: dict) -> dict:
     finally:
         api.delete_repo(repo, missing_ok=True)
 
+
+if __name__ == "__mp_main__":  # a bench worker spawned by a scenario: it loads the test prior too
+    register_test_prior()
 
 if __name__ == "__main__":
     torch.set_num_threads(1)

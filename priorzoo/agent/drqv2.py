@@ -8,6 +8,13 @@ With beta = 0 and an environment reward this is plain DrQ-v2.
 
 `obs="pixels"` is DrQ-v2 exactly (FACTS.md); `obs="state"` swaps the conv encoder for the
 identity on Meta-World's 39-dim state and uses smaller MLPs sized for a CPU.
+
+Four switches extend FAC, all off in the paper's method (marked "extension" below; measured in
+reports/fac_cpu/): `q_norm` divides the actor's Q term by its batch magnitude (TD3+BC), so a
+large alpha cannot swamp the prior term; and three uses of the policy prior from the paper's
+follow-up (RLFP, CoRL 2024): `prior_warmup` acts with the prior instead of uniform noise in the
+first `num_expl_steps`, `prior_gate` acts with the prior's action wherever the critic rates it
+above the actor's, `success_bc` imitates the actions of episodes the success prior saw succeed.
 """
 
 from __future__ import annotations
@@ -33,6 +40,10 @@ class AgentConfig:
     stddev_clip: float = 0.3
     num_expl_steps: int = 2000  # uniform random actions before this agent step
     beta: float = 1.0  # FAC: weight of ||a - M_pi(s)||^2 in the actor loss; 0 = no policy prior
+    q_norm: float = 0.0  # extension: > 0 scales the actor's -Q by q_norm / mean|Q| (0: off)
+    prior_warmup: bool = False  # extension: the first num_expl_steps act with M_pi(s), not uniformly
+    prior_gate: bool = False  # extension: act with M_pi(s) where min_k Q(s, M_pi(s)) > min_k Q(s, a)
+    success_bc: float = 0.0  # extension: weight of ||a - a_taken||^2 on successful episodes' transitions
     bf16: bool = False  # bf16 autocast (+ channels_last for the encoder): 2-3x on CPUs with AMX
     device: str = "auto"
 
@@ -172,6 +183,7 @@ class DrQV2Agent:
         self.encoder_opt = adam(self.encoder.parameters(), cfg.lr) if pixels else None
         self.actor_opt = adam(self.actor.parameters(), cfg.lr)
         self.critic_opt = adam(self.critic.parameters(), cfg.lr)
+        self.acted_on_prior = False  # whether the last `act` returned the prior's action
 
     def std(self, step: int) -> float:
         mix = min(max(step / self.cfg.std_steps, 0.0), 1.0)
@@ -190,17 +202,31 @@ class DrQV2Agent:
         with self.autocast():
             return self.encoder(obs).float()
 
+    @property
+    def acts_on_prior(self) -> bool:
+        """Whether training-time `act` reads the policy prior's action (then pass `prior_action`)."""
+        return self.cfg.prior_warmup or self.cfg.prior_gate
+
     @torch.no_grad()
-    def act(self, obs, step: int, eval_mode: bool):
-        """One action for one observation (a numpy array), as numpy."""
+    def act(self, obs, step: int, eval_mode: bool, prior_action=None):
+        """One action for one observation (a numpy array), as numpy. `prior_action`: M_pi(obs),
+        read by the extensions `prior_warmup` and `prior_gate` (None: no policy prior)."""
         h = self.encode(torch.as_tensor(obs, device=self.device).unsqueeze(0))
         mu = self.actor(h)
+        prior = None if prior_action is None else torch.as_tensor(prior_action, device=self.device).view_as(mu)
+        self.acted_on_prior = False
         if eval_mode:
             action = mu
         elif step < self.cfg.num_expl_steps:
-            action = torch.empty_like(mu).uniform_(-1.0, 1.0)
+            if self.cfg.prior_warmup and prior is not None:  # extension: warm up on the prior
+                action, self.acted_on_prior = prior, True
+            else:
+                action = torch.empty_like(mu).uniform_(-1.0, 1.0)
         else:
             action = sample_action(mu, self.std(step), clip=None)
+            if self.cfg.prior_gate and prior is not None:  # extension: the critic picks the better
+                if torch.min(*self.critic(h, prior)) > torch.min(*self.critic(h, action)):
+                    action, self.acted_on_prior = prior, True
         return action[0].cpu().numpy()
 
     @torch.no_grad()
@@ -215,7 +241,7 @@ class DrQV2Agent:
         with torch.no_grad():
             next_obs = self.encode(self.aug(b["next_obs"].float()))
         metrics = self.update_critic(obs, b["action"], b["reward"], b["discount"], next_obs, step)
-        metrics.update(self.update_actor(obs.detach(), b["prior_action"], step))
+        metrics.update(self.update_actor(obs.detach(), b["prior_action"], b["action"], b["succeeded"], step))
         with torch.no_grad():  # Polyak-averaged target critic
             for p, tp in zip(self.critic.parameters(), self.critic_target.parameters()):
                 tp.lerp_(p, self.cfg.critic_target_tau)
@@ -237,14 +263,20 @@ class DrQV2Agent:
             self.encoder_opt.step()
         return {"critic_loss": loss.item(), "q": q1.mean().item(), "target_q": target_q.mean().item()}
 
-    def update_actor(self, obs, prior_action, step) -> dict[str, float]:
+    def update_actor(self, obs, prior_action, taken, succeeded, step) -> dict[str, float]:
         with self.autocast(), frozen(self.critic):  # the critic only passes gradients through
             action = sample_action(self.actor(obs), self.std(step), self.cfg.stddev_clip).float()
             q = torch.min(*self.critic(obs, action)).float()
         loss = -q.mean()
+        if self.cfg.q_norm:  # extension: the Q term at a fixed scale, whatever the reward's
+            loss = loss * self.cfg.q_norm / q.abs().mean().detach().clamp_min(1e-6)
         prior_gap = ((action - prior_action) ** 2).sum(-1).mean()
         if self.cfg.beta:  # FAC: pull the actor toward the policy prior M_pi(s|T)
             loss = loss + self.cfg.beta * prior_gap
+        if self.cfg.success_bc:  # extension: imitate what was done in successful episodes
+            m = succeeded.squeeze(-1)
+            bc = (m * ((action - taken) ** 2).sum(-1)).sum() / m.sum().clamp_min(1.0)
+            loss = loss + self.cfg.success_bc * bc
         self.actor_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.actor_opt.step()

@@ -27,6 +27,7 @@ class RewardConfig:
     source: str = "priors"  # "priors": FAC's reward; "dense": Meta-World's shaped reward
     alpha: float = 100.0  # weight of the success prior
     shaping_gamma: float = 0.99  # gamma in gamma * V(s') - V(s)
+    scale: float = 1.0  # every FAC reward times this: alpha's weight against the shaping is kept
 
 
 def fac_reward(success_next: np.ndarray, value: np.ndarray, value_next: np.ndarray,
@@ -43,8 +44,8 @@ def transition_rewards(ep: dict[str, np.ndarray], cfg: RewardConfig) -> np.ndarr
     """Reward of each transition k -> k+1 of episodes shaped (..., T+1)."""
     if cfg.source == "dense":
         return ep["env_reward"][..., 1:]
-    return fac_reward(ep["prior_success"][..., 1:], ep["prior_value"][..., :-1],
-                      ep["prior_value"][..., 1:], cfg.alpha, cfg.shaping_gamma)  # fmt: skip
+    return cfg.scale * fac_reward(ep["prior_success"][..., 1:], ep["prior_value"][..., :-1],
+                                  ep["prior_value"][..., 1:], cfg.alpha, cfg.shaping_gamma)  # fmt: skip
 
 
 def stack_indices(k: np.ndarray, frame_stack: int) -> np.ndarray:
@@ -102,6 +103,8 @@ class Replay:
             "discount": np.full((batch_size, 1), self.discount**self.nstep, np.float32),
             "next_obs": self.obs_at(ep, k + self.nstep),
             "prior_action": self.data["prior_action"][ep, k],
+            # the success prior fired somewhere in the episode (the `success_bc` extension's mask)
+            "succeeded": (self.data["prior_success"][ep].max(1) > 0).astype(np.float32)[:, None],
         }
         return {key: torch.from_numpy(np.ascontiguousarray(v)) for key, v in batch.items()}
 

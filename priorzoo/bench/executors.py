@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
 import time
@@ -11,14 +12,15 @@ from pathlib import Path
 
 from priorzoo.bench.store import is_finished, write_results, write_run_meta
 from priorzoo.bench.suite import RunSpec
+from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError, unknown
 from priorzoo.locks import DirLock
 
 EXECUTORS = ("local", "ray")
 
 
-def prior_sources(run: RunSpec) -> dict[str, str]:
-    """kind -> the source each checkpoint-backed prior was loaded from (Hub: with its commit)."""
+def checkpoint_sources(run: RunSpec) -> dict[str, str]:
+    """kind -> the `@SOURCE` text of each checkpoint-backed prior of a run (a base's included)."""
     from priorzoo.priors.spec import parse_spec
 
     sources = {}
@@ -26,20 +28,53 @@ def prior_sources(run: RunSpec) -> dict[str, str]:
         spec = parse_spec(text)
         while spec.source is None and spec.base is not None:
             spec = spec.base
-        if spec.source is not None and spec.source.startswith("hf:"):
-            from priorzoo.hub import pinned_source  # resolves once per process: the run uses this commit
-
-            sources[kind] = pinned_source(spec.source)
-        elif spec.source is not None:
-            sources[kind] = str(Path(spec.source).resolve())
+        if spec.source is not None:
+            sources[kind] = spec.source
     return sources
 
 
-def run_one(run: RunSpec, root: Path, threads: int, cwd: str | None = None) -> str:
+def pin_hub_sources(runs: list[RunSpec]) -> dict[str, str]:
+    """Resolve every Hub source of the runs once, here: source text -> commit sha. The workers
+    load these commits (`hub.pin_sources`), so a branch that moves while the bench runs cannot
+    give its runs different weights; each source is downloaded once, by this process."""
+    from priorzoo.hub import is_hub_source, resolve_hub_source
+
+    texts = sorted({t for r in runs for t in checkpoint_sources(r).values() if is_hub_source(t)})
+    return {t: resolve_hub_source(t)[1] for t in texts}
+
+
+def prior_sources(run: RunSpec, pins: dict[str, str]) -> dict[str, str]:
+    """kind -> where each checkpoint-backed prior is loaded from: a Hub source as its pinned
+    commit `hf:ORG/NAME@<sha>`, a local path made absolute."""
+    from priorzoo.hub import is_hub_source, parse_hub_source
+
+    return {kind: f"hf:{parse_hub_source(text)[0]}@{pins[text]}" if is_hub_source(text) else str(Path(text).resolve())
+            for kind, text in checkpoint_sources(run).items()}  # fmt: skip
+
+
+def started_pins(run: RunSpec, directory: Path) -> dict[str, str]:
+    """The Hub commits a run already started with (its run.json): a resumed run keeps its weights
+    even if a later bench resolved its branch to a newer commit."""
+    from priorzoo.hub import is_commit, is_hub_source, parse_hub_source
+
+    path = directory / "run.json"
+    recorded = json.loads(path.read_text()).get("sources", {}) if path.is_file() else {}
+    pins = {}
+    for kind, text in checkpoint_sources(run).items():
+        if is_hub_source(text) and is_hub_source(recorded.get(kind, "")):
+            revision = parse_hub_source(recorded[kind])[1]
+            if is_commit(revision):
+                pins[text] = revision
+    return pins
+
+
+def run_one(run: RunSpec, root: Path, threads: int, pins: dict[str, str], cwd: str | None = None) -> str:
     """Train one run to completion (resuming it if it was started before). Runs in a worker;
-    `cwd`: the bench's working directory, against which relative prior sources are resolved."""
+    `pins`: the bench's Hub commits (`pin_hub_sources`); `cwd`: the bench's working directory,
+    against which relative prior sources are resolved."""
     import torch
 
+    from priorzoo.hub import pin_sources
     from priorzoo.train import train
 
     if cwd is not None and os.path.isdir(cwd):
@@ -49,7 +84,9 @@ def run_one(run: RunSpec, root: Path, threads: int, cwd: str | None = None) -> s
     directory.mkdir(parents=True, exist_ok=True)
     # refused here if another trainer holds the directory, before run.json could relabel its results
     with DirLock(directory, "training run"):
-        write_run_meta(run, directory, prior_sources(run))
+        pins = {**pins, **started_pins(run, directory)}
+        pin_sources(pins)
+        write_run_meta(run, directory, prior_sources(run, pins))
     rows = train(run.config, directory, progress=True, bar=False, label=run.label)
     return f"{run.label}: success {rows[-1]['success_rate']:.0%} at frame {rows[-1]['frame']}"
 
@@ -63,22 +100,25 @@ def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "loca
     """Run every unfinished run; returns how many failed. results.csv is refreshed as runs end."""
     if executor not in EXECUTORS:
         raise unknown("executor", executor, EXECUTORS)
-    root = Path(root).resolve()  # Ray workers need not share our working directory
+    root = writable_dir(Path(root), "bench directory").resolve()  # Ray workers need not share our cwd
     todo = [r for r in runs if not is_finished(r, r.directory(root))]
     log(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {len(todo)} to run "
         f"({executor}, {workers} worker(s) x {threads_per_worker(workers)} thread(s))")  # fmt: skip
     write_results(root, runs)  # from the start: results.csv is there, and it is this command's
     if not todo:
         return 0
+    pins = pin_hub_sources(todo)
+    for text, sha in pins.items():
+        log(f"{text} -> commit {sha} (the runs this bench starts load it; a resumed run keeps its own)")
     run_all = _run_ray if executor == "ray" else _run_local
-    return run_all(todo, runs, root, workers, address, log)
+    return run_all(todo, runs, root, workers, address, log, pins)
 
 
-def _run_local(todo, runs, root, workers, address, log) -> int:
+def _run_local(todo, runs, root, workers, address, log, pins) -> int:
     failed, done, start = 0, 0, time.time()
     threads = threads_per_worker(workers)
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-        pending = {pool.submit(run_one, r, root, threads): r for r in todo}
+        pending = {pool.submit(run_one, r, root, threads, pins): r for r in todo}
         try:
             while pending:
                 finished, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -111,7 +151,7 @@ def ray_runtime_env() -> dict:
                          "PYTHONPATH": f"{checkout}{os.pathsep}${{PYTHONPATH}}"}}  # fmt: skip
 
 
-def _run_ray(todo, runs, root, workers, address, log) -> int:
+def _run_ray(todo, runs, root, workers, address, log, pins) -> int:
     try:
         import ray
     except ImportError:
@@ -119,7 +159,7 @@ def _run_ray(todo, runs, root, workers, address, log) -> int:
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False, runtime_env=ray_runtime_env())
     threads = threads_per_worker(workers) if address is None else 1
     remote = ray.remote(num_cpus=threads)(run_one)
-    pending = {remote.remote(r, root, threads, os.getcwd()): r for r in todo}
+    pending = {remote.remote(r, root, threads, pins, os.getcwd()): r for r in todo}
     failed, done = 0, 0
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1)

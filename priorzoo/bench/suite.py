@@ -47,6 +47,8 @@ class Variant:
     priors: tuple[str, ...] = ()
     alpha: float | None = None
     beta: float | None = None
+    preset: str | None = None  # FAC's preset (priorzoo.config.PRESETS); default: the obs mode's
+    train: dict = field(default_factory=dict)  # settings of this variant, over the scale's
 
 
 @dataclass(frozen=True)
@@ -106,7 +108,7 @@ def _train_settings() -> tuple[str, ...]:
     fields = {f.name for f in dataclasses.fields(TrainConfig)} | {f.name for f in dataclasses.fields(AgentConfig)}
     fields -= {"task", "obs", "method", "frames", "seed", "priors", "reward", "agent", "beta",
                "eval_every_frames", "checkpoint_every_frames", "eval_episodes"}  # fmt: skip
-    return tuple(sorted(fields))
+    return tuple(sorted(fields | {"reward_scale"}))
 
 
 TRAIN_SETTINGS = _train_settings()
@@ -141,6 +143,10 @@ def load_suite(name_or_path: str) -> Suite:
             if key not in TRAIN_SETTINGS:
                 raise unknown(f"train setting in suite '{suite.name}' (scales.{scale_name}.train)", key,
                               TRAIN_SETTINGS)  # fmt: skip
+    for v in suite.variants:
+        for key in v.train:
+            if key not in TRAIN_SETTINGS:
+                raise unknown(f"train setting in suite '{suite.name}' (variant '{v.name}')", key, TRAIN_SETTINGS)
     seen: dict[str, str] = {}  # variant slug -> name: each variant needs a directory of its own
     for v in suite.variants:
         if variant_slug(v.name) in seen:
@@ -175,9 +181,9 @@ def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tup
             priors = tuple(s.replace("{task}", task) for s in chosen.values())  # wherever the spec came from
             for seed in range(1, (seeds if seeds is not None else sc.seeds) + 1):
                 cfg = make_config(task, obs=obs or sc.obs, method=variant.method, priors=priors,
-                                  alpha=variant.alpha, beta=variant.beta, seed=seed,
+                                  alpha=variant.alpha, beta=variant.beta, preset=variant.preset, seed=seed,
                                   frames=frames if frames is not None else sc.frames,
                                   eval_every_frames=sc.eval_every, checkpoint_every_frames=sc.eval_every,
-                                  eval_episodes=sc.eval_episodes, **sc.train)  # fmt: skip
+                                  eval_episodes=sc.eval_episodes, **{**sc.train, **variant.train})  # fmt: skip
                 runs.append(RunSpec(suite.name, task, variant.name, seed, cfg))
     return runs

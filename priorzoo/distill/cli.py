@@ -18,26 +18,28 @@ from typing import Annotated, Optional
 
 import typer
 
+from priorzoo.checks import NON_NEGATIVE, POSITIVE, SEED, bounded
+
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
                   help="Train learned priors from rendered rollouts and videos.")
 
 Out = Annotated[Optional[Path], typer.Option(help="checkpoint folder to write")]
 Work = Annotated[Optional[Path], typer.Option(help="training state (resumed); default runs/distill/<out's name>")]
 Size = Annotated[Optional[str], typer.Option(help="paper (128 planes) or cpu (32)")]
-Epochs = Annotated[Optional[int], typer.Option(help="passes over the training samples")]
-BatchSize = Annotated[Optional[int], typer.Option(help="minibatch size (Table 1: 256)")]
-Lr = Annotated[Optional[float], typer.Option(help="AdamW learning rate, cosine-decayed to 0")]
-WeightDecay = Annotated[Optional[float], typer.Option(help="AdamW weight decay (Table 1: 1e-4)")]
-GradClip = Annotated[Optional[float], typer.Option(help="max gradient norm (Table 1: 1; 0: no clipping)")]
-Shift = Annotated[Optional[int], typer.Option(help="random-shift augmentation in pixels (0: off)")]
-ValFraction = Annotated[Optional[float], typer.Option(help="fraction of episodes per task held out")]
-Seed = Annotated[Optional[int], typer.Option(help="initialisation, sample order and augmentation")]
+Epochs = Annotated[Optional[int], typer.Option(help="passes over the training samples", callback=POSITIVE)]
+BatchSize = Annotated[Optional[int], typer.Option(help="minibatch size (Table 1: 256)", callback=POSITIVE)]
+Lr = Annotated[Optional[float], typer.Option(help="AdamW learning rate, cosine-decayed to 0", callback=bounded(0, above=True))]
+WeightDecay = Annotated[Optional[float], typer.Option(help="AdamW weight decay (Table 1: 1e-4)", callback=NON_NEGATIVE)]
+GradClip = Annotated[Optional[float], typer.Option(help="max gradient norm (Table 1: 1; 0: no clipping)", callback=NON_NEGATIVE)]
+Shift = Annotated[Optional[int], typer.Option(help="random-shift augmentation in pixels (0: off)", callback=NON_NEGATIVE)]
+ValFraction = Annotated[Optional[float], typer.Option(help="fraction of episodes per task held out", callback=bounded(0, 1, below=True))]
+Seed = Annotated[Optional[int], typer.Option(help="initialisation, sample order and augmentation", callback=SEED)]
 Bf16 = Annotated[bool, typer.Option("--bf16/--no-bf16", help="bf16 autocast + channels_last (2-4x on AMX CPUs)")]
 Device = Annotated[Optional[str], typer.Option(help="cpu, cuda, cuda:1, ...")]
-EvalEpisodes = Annotated[Optional[int], typer.Option(help="evaluate_prior episodes per task once trained (0: skip)")]
+EvalEpisodes = Annotated[Optional[int], typer.Option(help="evaluate_prior episodes per task once trained (0: skip)", callback=NON_NEGATIVE)]
 ReportCsv = Annotated[Optional[Path], typer.Option(help="also merge the quality rows into this CSV")]
-StopAfter = Annotated[Optional[int], typer.Option(help="stop after this many steps (state saved; re-run to continue)")]
-Threads = Annotated[int, typer.Option(help="torch threads")]
+StopAfter = Annotated[Optional[int], typer.Option(help="stop after this many steps (state saved; re-run to continue)", callback=POSITIVE)]
+Threads = Annotated[int, typer.Option(help="torch threads", callback=POSITIVE)]
 Data = Annotated[Path, typer.Option(help="a data directory of `priorzoo distill data`")]
 Videos = Annotated[Path, typer.Option(help="a video folder (<task>/<id>/000.png... or <task>/<id>.mp4) "
                                             "or a data directory")]
@@ -67,10 +69,10 @@ def _done(path: Path | None) -> None:
 def data(
     out: Annotated[Path, typer.Option(help="data directory (resumed if it exists)")] = Path("runs/distill/data"),
     tasks: Annotated[Optional[str], typer.Option(help="comma-separated tasks (default: the paper's 8)")] = None,
-    noisy: Annotated[int, typer.Option(help="noisy-expert episodes per task")] = 12,
-    random: Annotated[int, typer.Option(help="random-action episodes per task")] = 6,
-    noise: Annotated[float, typer.Option(help="std of the Gaussian noise on the expert's actions")] = 0.3,
-    seed: Annotated[int, typer.Option(help="layouts and noise")] = 0,
+    noisy: Annotated[int, typer.Option(help="noisy-expert episodes per task", callback=NON_NEGATIVE)] = 12,
+    random: Annotated[int, typer.Option(help="random-action episodes per task", callback=NON_NEGATIVE)] = 6,
+    noise: Annotated[float, typer.Option(help="std of the Gaussian noise on the expert's actions", callback=NON_NEGATIVE)] = 0.3,
+    seed: Annotated[int, typer.Option(help="layouts and noise", callback=SEED)] = 0,
 ) -> None:
     """Render noisy-expert and random-action episodes of each task as .npz (frames, states, actions, success)."""
     from priorzoo.distill.data import DataSettings, render_dataset
@@ -140,8 +142,8 @@ def success(
 @app.command()
 def vip(
     videos: Videos = Path("runs/distill/videos"), out: Out = None, work: Work = None, size: Size = None,
-    embed_dim: Annotated[Optional[int], typer.Option(help="embedding size")] = None,
-    gamma: Annotated[Optional[float], typer.Option(help="VIP's discount")] = None,
+    embed_dim: Annotated[Optional[int], typer.Option(help="embedding size", callback=POSITIVE)] = None,
+    gamma: Annotated[Optional[float], typer.Option(help="VIP's discount", callback=bounded(0, 1, above=True))] = None,
     epochs: Epochs = None, batch_size: BatchSize = None, lr: Lr = None, weight_decay: WeightDecay = None,
     grad_clip: GradClip = None, shift: Shift = None, val_fraction: ValFraction = None, seed: Seed = None,
     bf16: Bf16 = False, device: Device = None, eval_episodes: EvalEpisodes = None, report_csv: ReportCsv = None,

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from priorzoo.checks import check_range, writable_dir
 from priorzoo.errors import UsageError
 from priorzoo.tasks import PAPER_TASKS, Task, get_task
 
@@ -100,7 +101,7 @@ def render_dataset(settings: DataSettings, progress: bool = True) -> Path:
         raise UsageError("--noisy and --random must be >= 0, and at least one episode is needed")
     if settings.noise < 0:
         raise UsageError(f"--noise must be >= 0, got {settings.noise}")
-    out = Path(settings.out)
+    out = writable_dir(Path(settings.out), "data directory")
     check_manifest(out, settings.manifest())
     for task in tasks:
         todo = [(src, i) for src, n in (("noisy", settings.noisy), ("random", settings.random)) for i in range(n)
@@ -198,8 +199,7 @@ def split_episodes(episodes: Sequence, val_fraction: float) -> tuple[list, list]
     """Hold out the last ceil(val_fraction * n) episodes of every (task, source) group (at least one
     when the group has two or more): whole episodes, so near-identical neighbouring frames never
     straddle the split."""
-    if not 0 <= val_fraction < 1:
-        raise UsageError(f"--val-fraction must be in [0, 1), got {val_fraction}")
+    check_range("--val-fraction", val_fraction, 0, 1, below=True)
     groups: dict[tuple[str, str], list] = {}
     for ep in episodes:
         groups.setdefault((ep.task, getattr(ep, "source", "video")), []).append(ep)

@@ -108,6 +108,7 @@ def load_idm(path: Path) -> tuple[InverseDynamics, dict]:
 
 def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
     """Train (or resume) the IDM, measure it, write its checkpoint folder; None if stopped early."""
+    settings.check_paths()
     manifest = read_manifest(settings.data)
     episodes = load_episodes(settings.data, settings.sources)
     train, val = split_episodes(episodes, settings.val_fraction)

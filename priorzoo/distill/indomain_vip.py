@@ -110,6 +110,7 @@ def progress_spearman(model: GoalEmbedding, videos: list[Video]) -> float:
 
 
 def run_vip(settings: VIPSettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
+    settings.check_paths()
     all_videos = load_videos(settings.videos)
     videos = goal_videos(all_videos)
     if not videos:

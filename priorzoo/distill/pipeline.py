@@ -27,6 +27,7 @@ import numpy as np
 from torch import nn
 
 from priorzoo.checkpoint import save_prior_checkpoint, sync_cards
+from priorzoo.checks import writable_dir, writable_file
 from priorzoo.distill.nets import check_size
 from priorzoo.distill.training import FitSettings
 from priorzoo.hub_cli import CARDS_DIR, CHECKPOINTS_ROOT
@@ -58,6 +59,11 @@ class TrainSettings:
     def channels(self) -> int:
         return check_size(self.size)
 
+    def check_paths(self) -> None:
+        """Before any data is read: the checkpoint folder and the work folder must be writable."""
+        writable_dir(self.out, "checkpoint folder")
+        writable_dir(self.work_dir, "work folder")
+
     def fit_settings(self) -> FitSettings:
         return FitSettings(epochs=self.epochs, lr=self.lr, batch_size=self.batch_size,
                            weight_decay=self.weight_decay, grad_clip=self.grad_clip, seed=self.seed,
@@ -74,6 +80,11 @@ class PriorSettings(TrainSettings):
 
     eval_episodes: int = 20  # evaluate_prior episodes per task (0: skip)
     report_csv: Path | None = None  # also merge the quality rows here
+
+    def check_paths(self) -> None:
+        super().check_paths()
+        if self.report_csv is not None:
+            writable_file(self.report_csv, "quality CSV")
 
 
 def command(name: str, settings: TrainSettings) -> str:

@@ -55,6 +55,7 @@ def samples(videos: list[Video], labels: list[np.ndarray], tasks: list[str], shi
 
 
 def run_policy(settings: PolicySettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
+    settings.check_paths()
     videos = load_videos(settings.videos)
     tasks = video_tasks(videos)
     idm, idm_config = load_idm(settings.idm)

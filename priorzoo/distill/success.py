@@ -63,6 +63,7 @@ def choose_threshold(prob: np.ndarray, truth: np.ndarray) -> float:
 
 
 def run_success(settings: SuccessSettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
+    settings.check_paths()
     manifest = read_manifest(settings.data)
     tasks = list(manifest["tasks"])
     train, val = split_episodes(load_episodes(settings.data, settings.sources), settings.val_fraction)

@@ -46,6 +46,9 @@ class Provider:
     shipped: str | None = None  # the source when none is given: this folder of shipped_dir()
     wraps: bool = False  # transforms a base policy: `NAME:PRIOR`, default base `expert`
     extra: tuple[str, ...] = field(default=())  # other things it needs, for `priors list`
+    # reads a source's header only and describes it in one line (UsageError: not a checkpoint
+    # of this provider); default: a priorzoo checkpoint folder (config.json + model.safetensors)
+    header: Callable[[Path], str] | None = None
 
     def requirements(self) -> str:
         parts = sorted(self.needs) + list(self.extra) + (["base's"] if self.wraps else [])
@@ -55,6 +58,14 @@ class Provider:
 
     def signature(self) -> str:
         return self.name + "".join(f"-{p.name.upper()}" for p in self.params)
+
+    def peek(self, source: Path) -> str:
+        """What the checkpoint at `source` holds, from its header (cheap: no weights are read)."""
+        if self.header is not None:
+            return self.header(source)
+        from priorzoo.checkpoint import peek_folder  # priorzoo.checkpoint imports priorzoo.priors
+
+        return peek_folder(source, self.kind, self.name)
 
 
 _REGISTRY: dict[tuple[str, str], Provider] = {}

@@ -51,17 +51,15 @@ class PriorSet:
     def items(self) -> list[tuple[str, Prior]]:
         return [(k, p) for k, p in zip(KINDS, (self.policy, self.value, self.success)) if p]
 
-    def __call__(self, obs: Obs) -> dict[str, np.ndarray]:
-        """Batched outputs; a prior switched off contributes zeros (its FAC term is off too)."""
+    def __call__(self, obs: Obs, kinds: tuple[str, ...] = KINDS) -> dict[str, np.ndarray]:
+        """Batched outputs of the priors of `kinds`; one switched off contributes zeros (its FAC
+        term is off too)."""
         n = len(next(iter(obs.values())))
-        out = {
-            "prior_action": np.zeros((n, 4), np.float32),
-            "prior_value": np.zeros(n, np.float32),
-            "prior_success": np.zeros(n, np.float32),
-        }
+        shapes = {"policy": (n, 4), "value": (n,), "success": (n,)}
+        out = {OUTPUT_KEYS[k]: np.zeros(shapes[k], np.float32) for k in kinds}
         for kind, prior in self.items():
-            key = OUTPUT_KEYS[kind]
-            out[key] = np.asarray(prior(obs), np.float32).reshape(out[key].shape)
+            if kind in kinds:
+                out[OUTPUT_KEYS[kind]] = np.asarray(prior(obs), np.float32).reshape(shapes[kind])
         return out
 
     def begin_episode(self, env, episode_seed: int) -> None:

@@ -23,16 +23,34 @@ from priorzoo.tasks import Task
 CALIBRATION_EPISODES = 100
 
 
+def read_run(run_dir: Path):
+    """(its TrainConfig, its checkpoint file) of a `priorzoo train` run directory, checked."""
+    from priorzoo.config import TrainConfig
+    from priorzoo.priors.vip import torch_file_format
+    from priorzoo.train import CHECKPOINT
+
+    cfg_path, ckpt_path = Path(run_dir) / "config.json", Path(run_dir) / CHECKPOINT
+    if not cfg_path.is_file() or not ckpt_path.is_file():
+        raise UsageError(f"'{run_dir}' is not a run directory of `priorzoo train` (no config.json/{CHECKPOINT})")
+    try:
+        cfg = TrainConfig.from_dict(json.loads(cfg_path.read_text()))
+    except (ValueError, TypeError, KeyError) as e:
+        raise UsageError(f"'{cfg_path}' is not the config of a `priorzoo train` run ({e})") from None
+    torch_file_format(ckpt_path)
+    return cfg, ckpt_path
+
+
+def peek_run(run_dir: Path) -> str:
+    cfg, ckpt_path = read_run(run_dir)
+    return (f"run directory of `priorzoo train`: {cfg.task}, --obs {cfg.obs}, --method {cfg.method}; "
+            f"{ckpt_path.name} {ckpt_path.stat().st_size / 1e6:.1f} MB")  # fmt: skip
+
+
 def load_agent(run_dir: Path):
     """The agent of a `priorzoo train` run directory, loaded strictly and safely."""
     from priorzoo.agent.drqv2 import DrQV2Agent
-    from priorzoo.config import TrainConfig
-    from priorzoo.train import CHECKPOINT
 
-    cfg_path, ckpt_path = run_dir / "config.json", run_dir / CHECKPOINT
-    if not cfg_path.is_file() or not ckpt_path.is_file():
-        raise UsageError(f"'{run_dir}' is not a run directory of `priorzoo train` (no config.json/{CHECKPOINT})")
-    cfg = TrainConfig.from_dict(json.loads(cfg_path.read_text()))
+    cfg, ckpt_path = read_run(run_dir)
     agent = DrQV2Agent(cfg.agent.__class__(**{**cfg.agent.__dict__, "device": "cpu"}), (39,))
     try:
         agent.load_state_dict(torch.load(ckpt_path, weights_only=True, map_location="cpu")["agent"])
@@ -48,6 +66,7 @@ def load_agent(run_dir: Path):
     params=(Param("scale", 0, 1000, 10),),
     checkpoint=True,
     needs={"state"},
+    header=peek_run,
 )
 class OracleValue(ValuePrior):
     def __init__(self, task: Task, seed: int, scale: float, source: Path) -> None:

@@ -132,14 +132,36 @@ class VIPEncoder(nn.Module):
 
 
 # ---- loading ----------------------------------------------------------------------------------
-def read_torch_file(file: Path) -> object:
-    """`torch.load(weights_only=True)`, every failure turned into a one-line UsageError."""
+def torch_file_format(file: Path) -> str:
+    """'zip' or 'pickle' from a file's first bytes, else a UsageError: bytes that are neither would
+    otherwise reach the unpickler and come back as a confusing "unsupported global"."""
     with open(file, "rb") as f:
         head = f.read(4)
-    # torch.save writes a zip archive (a bare pickle before torch 1.6); bytes that are neither
-    # would otherwise reach the unpickler and come back as a confusing "unsupported global"
-    if not (head == b"PK\x03\x04" or head[:1] == b"\x80"):
-        raise UsageError(f"checkpoint '{file}' is not a torch checkpoint (neither a torch.save zip nor a pickle)")
+    if head == b"PK\x03\x04":  # torch.save's zip archive
+        return "zip"
+    if head[:1] == b"\x80":  # a bare pickle (torch.save before torch 1.6)
+        return "pickle"
+    raise UsageError(f"checkpoint '{file}' is not a torch checkpoint (neither a torch.save zip nor a pickle)")
+
+
+def vip_file(path: Path) -> Path:
+    """The official checkpoint file: `path` itself, or `model.pt` in a folder."""
+    path = Path(path)
+    file = path / "model.pt" if path.is_dir() else path
+    if not file.is_file():
+        raise UsageError(f"VIP checkpoint folder '{path}' holds no model.pt")
+    return file
+
+
+def peek_vip(path: Path) -> str:
+    """One line on an official VIP checkpoint, from its file header (no weights are read)."""
+    file = vip_file(path)
+    return f"torch checkpoint ({torch_file_format(file)}, {file.stat().st_size / 1e6:.1f} MB): {file}"
+
+
+def read_torch_file(file: Path) -> object:
+    """`torch.load(weights_only=True)`, every failure turned into a one-line UsageError."""
+    torch_file_format(file)
     try:
         return torch.load(file, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
@@ -183,10 +205,7 @@ def load_state_strict(module: nn.Module, state: Mapping[str, torch.Tensor], file
 
 def load_vip_checkpoint(path: Path) -> VIPEncoder:
     """The official VIP checkpoint (`{'vip': DataParallel state_dict}`) as an eval-mode VIPEncoder."""
-    path = Path(path)
-    file = path / "model.pt" if path.is_dir() else path
-    if not file.is_file():
-        raise UsageError(f"VIP checkpoint folder '{path}' holds no model.pt")
+    file = vip_file(path)
     payload = read_torch_file(file)
     if not isinstance(payload, dict) or "vip" not in payload:
         found = ", ".join(map(str, payload)) if isinstance(payload, dict) else type(payload).__name__
@@ -307,6 +326,7 @@ class GoalImageValue(ValuePrior):
     "VIP (Ego4D ResNet-50) goal distance -||phi(o)-phi(g)||, g = the scripted expert's first success frame",
     checkpoint=True,
     needs={"frame"},
+    header=peek_vip,
 )
 class VIPValue(GoalImageValue):
     def __init__(self, task: Task, seed: int, source: Path) -> None:

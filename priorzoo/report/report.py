@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError
 from priorzoo.report.figures import plot_curves, save_figure, validate_prior_lines, variant_colors
 from priorzoo.report.stats import (
@@ -301,8 +302,7 @@ def write_report(results: pd.DataFrame, out_dir: Path, prior_lines: pd.DataFrame
     last evaluation. `variant_order`: legend and table order (default: first appearance)."""
     df = validate_results(results)
     pl = validate_prior_lines(prior_lines)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = writable_dir(Path(out_dir), "report directory")
     suites = _order(df["suite"])
     present = _order(df["variant"])
     variants = [v for v in variant_order or [] if v in present] + [v for v in present if v not in (variant_order or [])]
