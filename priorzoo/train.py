@@ -111,7 +111,10 @@ class Trainer:
         # the agent acts on the policy prior (an extension): ask it at every step, and store
         # exactly what it answered; otherwise it runs once, batched, on the finished episode
         per_step = train and self.agent.acts_on_prior and self.priors.policy is not None
-        s = self.env.reset(seed)
+        # frames are for the priors (training only) and a pixel agent: a state agent's
+        # evaluation episodes render nothing
+        render = train or self.cfg.obs == "pixels"
+        s = self.env.reset(seed, render=render)
         rows: list[dict] = []
         frames: list[np.ndarray] = []
         metrics: dict[str, float] = {}
@@ -137,7 +140,7 @@ class Trainer:
                 if self.c.step * self.cfg.action_repeat >= self.cfg.num_seed_frames and \
                         self.c.step % self.cfg.update_every_steps == 0:  # fmt: skip
                     metrics = self.agent.update(self.replay.sample(self.cfg.batch_size), self.c.step)
-            s = self.env.step(action)
+            s = self.env.step(action, render=render)
             if train:
                 self.c.frame += self.frames_of(len(rows))
         metrics = {**metrics, "prior_acts": acted / max(1, len(rows) - 1)}

@@ -207,3 +207,76 @@ def test_random_shift_is_integer_translation():
     assert len(set(shifts)) > 1, "shifts should be random per image"
     # pad 0 is the identity
     torch.testing.assert_close(RandomShift(0)(x), x, atol=1e-3, rtol=0)
+
+
+# ---- FAC's extensions (off in the paper's preset) ------------------------------------------------
+def test_q_norm_bounds_the_q_gradient_whatever_the_reward_scale():
+    """With q_norm the actor's update is the same whether Q is ~1 or ~10^4 (rewards x 10^4)."""
+    grads = {}
+    for q_norm in (0.0, 2.5):
+        for scale in (1.0, 1e4):
+            agent = state_agent(q_norm=q_norm, beta=1.0)
+            with torch.no_grad():  # the critic's output scaled, as a large alpha would make it
+                for q in (agent.critic.q1, agent.critic.q2):
+                    q[-1].weight.mul_(scale)
+                    q[-1].bias.add_(scale)
+            batch = state_batch()
+            torch.manual_seed(0)
+            agent.update_actor(batch["obs"], batch["prior_action"], step=0)
+            grads[q_norm, scale] = [p.detach().clone() for p in agent.actor.parameters()]
+    changed = lambda a, b: max((x - y).abs().max().item() for x, y in zip(a, b))  # noqa: E731
+    assert changed(grads[0.0, 1.0], grads[0.0, 1e4]) > 1e-4  # unnormalised: Q's scale matters
+    assert changed(grads[2.5, 1.0], grads[2.5, 1e4]) < 1e-5  # normalised: it does not
+
+
+def test_success_bc_imitates_successful_episodes_only():
+    target = torch.tensor([0.8, -0.8, 0.5, 0.2])
+    batch = state_batch()
+    taken = target.expand(64, 4).clone()
+    taken[32:] = -target  # the unsuccessful half did the opposite
+    succeeded = torch.cat([torch.ones(32, 1), torch.zeros(32, 1)])
+    agent = state_agent(lr=1e-3, beta=0.0, success_bc=10.0, std_init=0.05, std_final=0.05)
+    start = mean_gap(agent, batch["obs"][:32], target)
+    for _ in range(150):
+        agent.update_actor(batch["obs"], batch["prior_action"], 0, taken, succeeded)
+    assert mean_gap(agent, batch["obs"][:32], target) < 0.2 * start
+    off = state_agent(lr=1e-3, beta=0.0, success_bc=0.0, std_init=0.05, std_final=0.05)
+    for _ in range(150):
+        off.update_actor(batch["obs"], batch["prior_action"], 0, taken, succeeded)
+    assert mean_gap(off, batch["obs"][:32], target) > 0.5 * start  # off: no pull at all
+
+
+def test_prior_warmup_and_gate_act_on_the_prior():
+    obs, prior = np.zeros(39, np.float32), PRIOR.numpy()
+    agent = state_agent(num_expl_steps=100, prior_warmup=True)
+    assert agent.acts_on_prior and not state_agent().acts_on_prior
+    np.testing.assert_array_equal(agent.act(obs, 0, eval_mode=False, prior_action=prior), prior)
+    assert agent.acted_on_prior
+    assert not np.array_equal(agent.act(obs, 100, eval_mode=False, prior_action=prior), prior)  # warm-up over
+    uniform = state_agent(num_expl_steps=100)  # without the switch: uniform noise as in DrQ-v2
+    assert not np.array_equal(uniform.act(obs, 0, eval_mode=False, prior_action=prior), prior)
+    # the gate: the prior's action wherever the critic rates it higher than the actor's
+    gated = state_agent(num_expl_steps=0, prior_gate=True)
+    h = torch.as_tensor(obs)[None]
+    acts = [gated.act(obs, 10**6, eval_mode=False, prior_action=prior) for _ in range(50)]
+    for a in acts:
+        with torch.no_grad():
+            q_prior = torch.min(*gated.critic(h, PRIOR[None])).item()
+            q_a = torch.min(*gated.critic(h, torch.as_tensor(a)[None])).item()
+        assert np.array_equal(a, prior) or q_a >= q_prior
+    corner = np.sign(prior)  # Q(s, a) = corner . a below: highest at a = corner, above any sample
+    with torch.no_grad():  # make the critic prefer the prior's action: it is always taken
+        for q in (gated.critic.q1, gated.critic.q2):
+            q[-1].weight.zero_()
+            q[-1].bias.zero_()
+            q[0].weight.zero_()
+            q[0].bias.zero_()
+            q[0].weight[0, -4:] = torch.as_tensor(corner)
+            q[2].weight.zero_()
+            q[2].bias.zero_()
+            q[2].weight[0, 0] = 1.0
+            q[-1].weight[0, 0] = 1.0
+    for _ in range(20):
+        np.testing.assert_array_equal(gated.act(obs, 10**6, eval_mode=False, prior_action=corner), corner)
+    np.testing.assert_array_equal(gated.act(obs, 10**6, eval_mode=True, prior_action=corner),
+                                  gated.act(obs, 10**6, eval_mode=True))  # evaluation never uses it

@@ -261,7 +261,7 @@ def test_suite_mistakes(tmp_path):
     suite = load_suite("fig3")
     for kwargs, words in (({"overrides": ("policy=expert", "policy=none")}, "twice"),
                           ({"overrides": ("polcy=expert",)}, "did you mean 'policy'"),
-                          ({"frames": 0}, "--frames must be positive"), ({"seeds": 0}, "--seeds")):  # fmt: skip
+                          ({"frames": 0}, "--frames 0 is out of range"), ({"seeds": 0}, "--seeds")):  # fmt: skip
         with pytest.raises(UsageError) as e:
             expand(suite, "cpu", **kwargs)
         one_line_error(e, words)

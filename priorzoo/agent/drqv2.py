@@ -241,7 +241,7 @@ class DrQV2Agent:
         with torch.no_grad():
             next_obs = self.encode(self.aug(b["next_obs"].float()))
         metrics = self.update_critic(obs, b["action"], b["reward"], b["discount"], next_obs, step)
-        metrics.update(self.update_actor(obs.detach(), b["prior_action"], b["action"], b["succeeded"], step))
+        metrics.update(self.update_actor(obs.detach(), b["prior_action"], step, b["action"], b.get("succeeded")))
         with torch.no_grad():  # Polyak-averaged target critic
             for p, tp in zip(self.critic.parameters(), self.critic_target.parameters()):
                 tp.lerp_(p, self.cfg.critic_target_tau)
@@ -263,7 +263,9 @@ class DrQV2Agent:
             self.encoder_opt.step()
         return {"critic_loss": loss.item(), "q": q1.mean().item(), "target_q": target_q.mean().item()}
 
-    def update_actor(self, obs, prior_action, taken, succeeded, step) -> dict[str, float]:
+    def update_actor(self, obs, prior_action, step, taken=None, succeeded=None) -> dict[str, float]:
+        """`taken`, `succeeded`: the replayed actions and whether their episode succeeded (the
+        `success_bc` extension reads them)."""
         with self.autocast(), frozen(self.critic):  # the critic only passes gradients through
             action = sample_action(self.actor(obs), self.std(step), self.cfg.stddev_clip).float()
             q = torch.min(*self.critic(obs, action)).float()
@@ -273,7 +275,7 @@ class DrQV2Agent:
         prior_gap = ((action - prior_action) ** 2).sum(-1).mean()
         if self.cfg.beta:  # FAC: pull the actor toward the policy prior M_pi(s|T)
             loss = loss + self.cfg.beta * prior_gap
-        if self.cfg.success_bc:  # extension: imitate what was done in successful episodes
+        if self.cfg.success_bc and succeeded is not None:  # extension: imitate successful episodes
             m = succeeded.squeeze(-1)
             bc = (m * ((action - taken) ** 2).sum(-1)).sum() / m.sum().clamp_min(1.0)
             loss = loss + self.cfg.success_bc * bc

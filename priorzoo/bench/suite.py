@@ -30,6 +30,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from priorzoo.checks import check_range
 from priorzoo.config import TrainConfig, make_config
 from priorzoo.errors import UsageError, unknown
 from priorzoo.priors.spec import parse_spec
@@ -162,8 +163,8 @@ def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tup
     if scale not in suite.scales:
         raise unknown(f"scale of suite '{suite.name}'", scale, suite.scales)
     sc = suite.scales[scale]
-    if seeds is not None and seeds < 1:
-        raise UsageError(f"--seeds must be at least 1, got {seeds}")
+    if seeds is not None:
+        check_range("--seeds", seeds, 1)
     user: dict[str, str] = {}
     for text in overrides:  # as `priorzoo train` does: one spec per kind
         kind = parse_spec(text).kind
