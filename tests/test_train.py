@@ -230,3 +230,33 @@ def test_tiny_pixel_run_bf16(tmp_path):
         assert ep["frame"].max() > 0 and not np.array_equal(ep["frame"][0], ep["frame"][-1])
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["obs"] == "pixels" and cfg["agent"]["bf16"] is True and cfg["image_size"] == 36
+
+
+EXTENSIONS = dict(priors=("policy=discretized-50",), prior_warmup=True, prior_gate=True, success_bc=1.0,
+                  q_norm=2.5, num_expl_steps=300)  # fmt: skip
+
+
+def test_acting_on_the_prior_stores_what_it_answered(tmp_path):
+    """With the prior warm-up and gate the trainer asks the (noisy) policy prior at every step;
+    replay stores exactly the answers acted on, and the run resumes exactly."""
+    cfg = tiny_config(**EXTENSIONS)
+    train(cfg, tmp_path / "a", progress=False)
+    files = sorted((tmp_path / "a" / "replay").glob("*.npz"))
+    rows = read_csv(tmp_path / "a" / "train.csv")
+    warm = 300 // 63 - 1  # episodes wholly inside the warm-up (63 agent steps each)
+    for f, row in zip(files[:warm], rows[:warm]):
+        with np.load(f) as ep:
+            np.testing.assert_array_equal(ep["action"][:-1], ep["prior_action"][:-1])  # acted on the prior
+            assert float(row["prior_acts"]) == 1.0
+    with np.load(files[-1]) as ep:  # discretized-50: half the steps are uniform noise, not in {-1, 0, 1}
+        assert not set(np.unique(ep["prior_action"])) <= {-1.0, 0.0, 1.0}
+    assert all(0.0 <= float(r["prior_acts"]) <= 1.0 for r in rows)
+    # resumed from its checkpoint at 1000 frames: the same run (the prior's RNG is in the checkpoint)
+    train(tiny_config(**{**EXTENSIONS, "frames": 1000}), tmp_path / "b", progress=False)
+    train(cfg, tmp_path / "b", progress=False)
+    assert without(read_csv(tmp_path / "b" / "eval.csv"), "wall_time") == without(read_csv(tmp_path / "a" / "eval.csv"), "wall_time")
+    assert without(read_csv(tmp_path / "b" / "train.csv"), "fps") == without(rows, "fps")
+    for x, y in zip(files, sorted((tmp_path / "b" / "replay").glob("*.npz"))):
+        with np.load(x) as ex, np.load(y) as ey:
+            for k in ex.files:
+                np.testing.assert_array_equal(ex[k], ey[k])

@@ -50,6 +50,7 @@ class Variant:
     beta: float | None = None
     preset: str | None = None  # FAC's preset (priorzoo.config.PRESETS); default: the obs mode's
     train: dict = field(default_factory=dict)  # settings of this variant, over the scale's
+    seeds: int | None = None  # at most this many seeds for this variant (e.g. a costly reference)
 
 
 @dataclass(frozen=True)
@@ -174,13 +175,17 @@ def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tup
     base = {parse_spec(s).kind: s for s in suite.defaults}
     runs = []
     # a task named twice (--tasks a,a) would be two runs in one directory
-    for task in dict.fromkeys(get_task(t).name for t in (tasks or sc.tasks)):
-        for variant in suite.variants:
-            own = {parse_spec(s).kind: s for s in variant.priors}
-            # Baselines keep their own priors: a `--prior` override must not turn DrQ-v2 into FAC.
-            chosen = {**base, **user, **own} if variant.method == "fac" else own
-            priors = tuple(s.replace("{task}", task) for s in chosen.values())  # wherever the spec came from
-            for seed in range(1, (seeds if seeds is not None else sc.seeds) + 1):
+    task_names = list(dict.fromkeys(get_task(t).name for t in (tasks or sc.tasks)))
+    # seed 1 of every task and variant first: a bench stopped part-way has covered them all once
+    for seed in range(1, (seeds if seeds is not None else sc.seeds) + 1):
+        for task in task_names:
+            for variant in suite.variants:
+                if variant.seeds is not None and seed > variant.seeds:
+                    continue
+                own = {parse_spec(s).kind: s for s in variant.priors}
+                # Baselines keep their own priors: a `--prior` override must not turn DrQ-v2 into FAC.
+                chosen = {**base, **user, **own} if variant.method == "fac" else own
+                priors = tuple(s.replace("{task}", task) for s in chosen.values())  # wherever the spec came from
                 cfg = make_config(task, obs=obs or sc.obs, method=variant.method, priors=priors,
                                   alpha=variant.alpha, beta=variant.beta, preset=variant.preset, seed=seed,
                                   frames=frames if frames is not None else sc.frames,
