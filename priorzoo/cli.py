@@ -133,6 +133,7 @@ def bench(
     suite: Annotated[Optional[str], typer.Argument(help="suite name in benchmarks/suites or a .toml path")] = None,
     prior: PriorOpt = None,
     tasks: Annotated[Optional[str], typer.Option(help="comma-separated tasks (default: the suite's)")] = None,
+    variants: Annotated[Optional[str], typer.Option(help="comma-separated variant names (default: all)")] = None,
     seeds: Annotated[Optional[int], typer.Option(help="seeds per task x variant", callback=POSITIVE)] = None,
     frames: Annotated[Optional[int], typer.Option(help="frames per run", callback=POSITIVE)] = None,
     obs: Annotated[Optional[str], typer.Option(help="state or pixels (default: the scale's)")] = None,
@@ -158,7 +159,8 @@ def bench(
     s = load_suite(suite or DEFAULT_SUITE)
     scale = scale or ("paper" if torch.cuda.is_available() else "cpu")
     task_list = tuple(t.strip() for t in tasks.split(",")) if tasks else None
-    runs = expand(s, scale, tuple(prior or ()), task_list, seeds, frames, obs)
+    variant_list = tuple(v.strip() for v in variants.split(",")) if variants else None
+    runs = expand(s, scale, tuple(prior or ()), task_list, seeds, frames, obs, variant_list)
     out = out or Path("runs") / "bench" / f"{s.name}-{scale}"
     hw = f"GPU {torch.cuda.get_device_name()}" if torch.cuda.is_available() else f"{os.cpu_count()} CPU cores, no GPU"
     print(f"suite {s.name} ({s.description}); scale {scale} ({hw}); {len(runs)} runs -> {out}")

@@ -29,7 +29,7 @@ METHODS: dict[str, tuple[dict[str, str], RewardConfig]] = {
 # CPU budget (reports/fac_cpu/README.md gives every difference and its numbers).
 PRESETS: dict[str, dict[str, dict]] = {
     "paper": {"reward": {}, "agent": {}},
-    "cpu": {"reward": {}, "agent": {}},
+    "cpu": {"reward": {"alpha": 1.0}, "agent": {"prior_warmup": True, "prior_gate": True, "success_bc": 1.0}},
 }
 
 

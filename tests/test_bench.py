@@ -112,7 +112,8 @@ def test_shipped_suite_expands(name, scale):
     suite = load_suite(name)
     sc = suite.scales[scale]
     runs = expand(suite, scale)
-    assert len(runs) == len(sc.tasks) * len(suite.variants) * sc.seeds > 0
+    seeds = [min(sc.seeds, v.seeds or sc.seeds) for v in suite.variants]  # a variant may cap its seeds
+    assert len(runs) == len(sc.tasks) * sum(seeds) > 0
     assert {r.task for r in runs} == set(sc.tasks)
     assert len({r.directory(Path("o")) for r in runs}) == len(runs)  # one directory per run
     for r in runs:

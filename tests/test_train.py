@@ -71,7 +71,8 @@ def test_tiny_run_writes_run_dir(tiny_run):
             np.testing.assert_array_equal(ep["prior_success"], ep["success"])
             assert not ep["prior_value"].any()
             # the logged reward is FAC's: alpha * success of the next observations
-            assert float(row["reward"]) == pytest.approx(100.0 * ep["prior_success"][1:].sum(), abs=1e-3)
+            alpha = cfg.reward.alpha * cfg.reward.scale
+            assert float(row["reward"]) == pytest.approx(alpha * ep["prior_success"][1:].sum(), abs=1e-3)
             assert float(row["success"]) == ep["success"].max()
             assert float(row["return"]) == pytest.approx(float(ep["env_reward"].sum()), rel=1e-5)
 

@@ -159,10 +159,16 @@ def load_suite(name_or_path: str) -> Suite:
 
 
 def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tuple[str, ...] | None = None,
-           seeds: int | None = None, frames: int | None = None, obs: str | None = None) -> list[RunSpec]:  # fmt: skip
-    """Every run of a suite at a scale, with the user's overrides applied."""
+           seeds: int | None = None, frames: int | None = None, obs: str | None = None,
+           variants: tuple[str, ...] | None = None) -> list[RunSpec]:  # fmt: skip
+    """Every run of a suite at a scale (of the named `variants` only), with the user's overrides."""
     if scale not in suite.scales:
         raise unknown(f"scale of suite '{suite.name}'", scale, suite.scales)
+    names = [v.name for v in suite.variants]
+    for name in variants or ():
+        if name not in names:
+            raise unknown(f"variant of suite '{suite.name}'", name, names)
+    chosen_variants = [v for v in suite.variants if variants is None or v.name in variants]
     sc = suite.scales[scale]
     if seeds is not None:
         check_range("--seeds", seeds, 1)
@@ -179,7 +185,7 @@ def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tup
     # seed 1 of every task and variant first: a bench stopped part-way has covered them all once
     for seed in range(1, (seeds if seeds is not None else sc.seeds) + 1):
         for task in task_names:
-            for variant in suite.variants:
+            for variant in chosen_variants:
                 if variant.seeds is not None and seed > variant.seeds:
                     continue
                 own = {parse_spec(s).kind: s for s in variant.priors}
