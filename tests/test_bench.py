@@ -22,6 +22,7 @@ from conftest import ROOT, popen_cli, run_cli, subprocess_env
 from priorzoo.bench.executors import execute, ray_runtime_env
 from priorzoo.bench.store import RESULT_COLUMNS, collect, is_finished, write_bench_report, write_results
 from priorzoo.bench.suite import SCALES, available_suites, expand, load_suite
+from priorzoo.config import PRESETS
 from priorzoo.errors import UsageError
 from priorzoo.tasks import PAPER_TASKS
 
@@ -150,6 +151,8 @@ PRECEDENCE = suite_toml(defaults=("value=goal-distance", "policy=discretized-20"
     "own value": 'priors = ["value=none"]\nalpha = 10.0\n',
     "dense": 'method = "drqv2"\n',
     "success only": 'method = "drqv2-success"\n',
+    "paper": 'preset = "paper"\n',
+    "paper, q-norm": 'preset = "paper"\ntrain = { q_norm = 2.5 }\nseeds = 1\n',
 }, tasks=("drawer-close", "drawer-open"), seeds=2)  # fmt: skip
 
 
@@ -165,7 +168,7 @@ def test_priors_precedence(tmp_path):
     path.write_text(PRECEDENCE)
     suite = load_suite(str(path))
     plain = expand(suite, "cpu")
-    assert len(plain) == 2 * 5 * 2
+    assert len(plain) == 2 * 6 * 2 + 2 * 1  # "paper, q-norm" caps its seeds at 1
     assert priors_of(plain, "FAC") == {"policy": "policy=discretized-20",  # suite over method default
                                        "value": "value=goal-distance",  # suite over method default (none)
                                        "success": "success=env"}  # method default: not named anywhere
@@ -182,7 +185,10 @@ def test_priors_precedence(tmp_path):
                                                    "success": "success=env"}  # fmt: skip
     by = {r.variant: r.config for r in over if r.seed == 1 and r.task == "drawer-open"}
     assert by["own policy"].agent.beta == 0.0 and by["FAC"].agent.beta == 1.0
-    assert by["own value"].reward.alpha == 10.0 and by["FAC"].reward.alpha == 100.0
+    assert by["own value"].reward.alpha == 10.0 and by["FAC"].reward.alpha == PRESETS["cpu"]["reward"]["alpha"]
+    # a variant's preset and train table: the paper's FAC, one switch set
+    assert by["paper"].reward.alpha == 100.0 and not by["paper"].agent.prior_gate
+    assert by["paper, q-norm"].agent.q_norm == 2.5 and by["paper, q-norm"].reward.alpha == 100.0
     assert by["dense"].reward.source == "dense" and by["success only"].reward.alpha == 1.0
     # the scale's train table reaches every run
     assert {(r.config.num_seed_frames, r.config.batch_size, r.config.agent.hidden_dim) for r in over} == {(250, 32, 32)}
@@ -229,7 +235,7 @@ def test_run_id_stable(suites, reference):
 def test_unknown_names_are_one_line_errors(suites):
     with pytest.raises(UsageError) as e:
         load_suite("fig33")
-    one_line_error(e, "unknown suite 'fig33'", "did you mean 'fig3'", "fac, fig2")
+    one_line_error(e, "unknown suite 'fig33'", "did you mean 'fig3'", ", ".join(available_suites()[:3]))
     with pytest.raises(UsageError) as e:
         load_suite("/no/such/suite.toml")
     one_line_error(e, "/no/such/suite.toml", "accepted: fac")
@@ -428,6 +434,32 @@ def test_sigkilled_bench_resumes_to_the_same_results(suites, reference, tmp_path
     merged = kept.merge(table, on=["run_id", "frame"], suffixes=("", "_now"))  # the kept rows stay as they were
     assert len(merged) == len(kept) and (merged.success_rate == merged.success_rate_now).all()
     assert (merged.wall_time == merged.wall_time_now).all()
+
+
+def test_ctrl_c_stops_the_bench_and_starts_no_queued_run(suites, tmp_path):
+    """Ctrl-C (SIGINT to the process group, as a terminal sends it) while the first of 3 runs
+    trains on 1 worker: that run checkpoints, the runs already queued to the worker do not
+    start, the bench exits; re-running it finishes everything."""
+    out = tmp_path / "bench"
+    args = ["bench", str(suites["tiny"]), "--out", str(out), "--workers", "1", "--scale", "cpu"]
+    proc = subprocess.Popen([sys.executable, "-m", "priorzoo.cli", *args], cwd=ROOT, env=subprocess_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    try:
+        deadline = time.time() + 180
+        while not any(0 < last_eval(d) < FRAMES for d in run_dirs(out)):
+            assert proc.poll() is None and time.time() < deadline, proc.stderr.read()[-2000:] if proc.poll() else "too slow"
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "Traceback" not in stderr, stderr[-2000:]
+    started = [d for d in run_dirs(out) if (d / "train.csv").exists() or (d / "replay").exists()]
+    assert len(started) == 1, f"runs started after Ctrl-C: {started}"
+    res = run_cli(*args, timeout=300)
+    assert res.returncode == 0 and "3 runs, 0 already finished, 3 to run" in res.stdout, res.stdout + res.stderr[-2000:]
+    assert all(is_finished(r, r.directory(out)) for r in expand(load_suite(str(suites["tiny"])), "cpu"))
 
 
 def test_two_trainers_on_one_run_dir(suites, tmp_path):

@@ -66,6 +66,17 @@ def test_frames_to_threshold_exact(results):
         assert ft.loc[(task, "C"), "frames_to_0.9"] == 30_000
         assert pd.isna(ft.loc[(task, "C"), "frames_to_1.0"])
         assert ft.loc[(task, "A"), "n_seeds"] == 3 and ft.loc[(task, "A"), "last_frame"] == 50_000
+        assert ft.loc[(task, "A"), "solved_at"] == 20_000  # 100% at 20k and never below 90% after
+        assert pd.isna(ft.loc[(task, "C"), "solved_at"])  # 90% holds, 100% never reached
+
+
+def test_solved_needs_the_success_to_hold():
+    """Solved = first eval at 100% seed-mean that never drops below 90% later: a 100% that falls
+    to 0.85 does not count; the later 100% that holds does."""
+    rows = [dict(suite="s", task="t", variant="V", seed=1, frame=f, success_rate=sr)
+            for f, sr in zip(FRAMES, [0.0, 1.0, 0.85, 1.0, 0.9, 0.95])]  # fmt: skip
+    ft = frames_to_threshold(pd.DataFrame(rows))
+    assert ft["frames_to_1.0"].iloc[0] == 10_000 and ft["solved_at"].iloc[0] == 30_000
 
 
 def test_iqm_hand_computed():

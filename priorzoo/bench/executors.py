@@ -68,10 +68,21 @@ def started_pins(run: RunSpec, directory: Path) -> dict[str, str]:
     return pins
 
 
-def run_one(run: RunSpec, root: Path, threads: int, pins: dict[str, str], cwd: str | None = None) -> str:
+_STOP = None  # in a local pool's worker: the bench's event, set once the bench is interrupted
+
+
+def _init_worker(stop) -> None:
+    global _STOP
+    _STOP = stop
+
+
+def run_one(run: RunSpec, root: Path, threads: int, pins: dict[str, str], cwd: str | None = None) -> str | None:
     """Train one run to completion (resuming it if it was started before). Runs in a worker;
     `pins`: the bench's Hub commits (`pin_hub_sources`); `cwd`: the bench's working directory,
-    against which relative prior sources are resolved."""
+    against which relative prior sources are resolved. None: not started, the bench was
+    interrupted (a run already queued to this worker when Ctrl-C came)."""
+    if _STOP is not None and _STOP.is_set():
+        return None
     import torch
 
     from priorzoo.hub import pin_sources
@@ -117,7 +128,9 @@ def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "loca
 def _run_local(todo, runs, root, workers, address, log, pins) -> int:
     failed, done, start = 0, 0, time.time()
     threads = threads_per_worker(workers)
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+    context = mp.get_context("spawn")
+    stop = context.Event()
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=(stop,)) as pool:
         pending = {pool.submit(run_one, r, root, threads, pins): r for r in todo}
         try:
             while pending:
@@ -137,6 +150,7 @@ def _run_local(todo, runs, root, workers, address, log, pins) -> int:
                     log(f"[{done}/{len(todo)}] {msg}  ({time.time() - start:.0f}s)")
         except KeyboardInterrupt:
             log("interrupted: workers checkpoint their current episode; re-run the same command to resume")
+            stop.set()  # runs already queued to a worker return at once instead of starting
             pool.shutdown(wait=True, cancel_futures=True)
             write_results(root, runs)
             raise

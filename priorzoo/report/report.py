@@ -34,7 +34,9 @@ from priorzoo.errors import UsageError
 from priorzoo.report.figures import plot_curves, save_figure, validate_prior_lines, variant_colors
 from priorzoo.report.stats import (
     CURVE_KEY,
+    HOLD,
     REQUIRED_COLUMNS,
+    SOLVED,
     THRESHOLDS,
     _order,
     _rng,
@@ -207,6 +209,8 @@ def _threshold_md(ft: pd.DataFrame, variants: list[str], thresholds: Sequence[fl
         col = threshold_column(t)
         tab = _pivot(ft, variants, lambda r, col=col: frames_label(r[col]))
         parts.append(f"**Frames to {t:.0%} success** (seed-mean curve)\n\n{_md(tab)}")
+    tab = _pivot(ft, variants, lambda r: frames_label(r["solved_at"]))
+    parts.append(f"**Frames to solved** (seed-mean curve at {SOLVED:.0%}, never below {HOLD:.0%} after)\n\n{_md(tab)}")
     last = ft.groupby("task", sort=False)["last_frame"].max()
     parts.append("Evaluated up to: " + ", ".join(f"{_escape(k)} {frames_label(v)}" for k, v in last.items()) + ".")
     return "\n\n".join(parts)
@@ -320,8 +324,7 @@ def write_report(results: pd.DataFrame, out_dir: Path, prior_lines: pd.DataFrame
 
     ft = frames_to_threshold(df, THRESHOLDS)
     ft_csv = ft.copy()
-    for t in THRESHOLDS:
-        col = threshold_column(t)
+    for col in [threshold_column(t) for t in THRESHOLDS] + ["solved_at"]:
         ft_csv[col] = ft_csv[col].astype(object).where(ft_csv[col].notna(), NOT_REACHED)
     ft_csv.to_csv(out_dir / "frames_to_threshold.csv", index=False, float_format="%.6g")
     ft_md = _by_suite(ft, suites, lambda d: _threshold_md(d, variants, THRESHOLDS))

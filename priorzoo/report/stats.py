@@ -57,6 +57,9 @@ RUN_KEY = ["suite", "task", "variant", "seed"]
 CURVE_KEY = ["suite", "task", "variant"]
 THRESHOLDS = (1.0, 0.9)
 TOL = 1e-9
+# A task counts as solved at the first eval where the seed-mean success reaches SOLVED and stays
+# at or above HOLD at every later eval (FAC's CPU acceptance criterion, reports/fac_cpu).
+SOLVED, HOLD = 1.0, 0.9
 
 
 def threshold_column(threshold: float) -> str:
@@ -171,8 +174,9 @@ def curve_summary(results: pd.DataFrame, *, n_boot: int = 2000, ci: float = 0.95
 def frames_to_threshold(results: pd.DataFrame, thresholds: Sequence[float] = THRESHOLDS, *,
                         align: str = "common") -> pd.DataFrame:  # fmt: skip
     """Per (suite, task, variant): the first eval frame at which the seed-mean success is >= each
-    threshold (nullable Int64; <NA> = not reached), plus n_seeds, last_frame (the last frame of the
-    aligned curve) and final_mean (the seed-mean success at it)."""
+    threshold (nullable Int64; <NA> = not reached), `solved_at` (the first frame at SOLVED that
+    never drops below HOLD later), plus n_seeds, last_frame (the last frame of the aligned curve)
+    and final_mean (the seed-mean success at it)."""
     rows = []
     for key, seeds, frames, mat in aligned_runs(results, align):
         mean = mat.mean(axis=0)
@@ -182,10 +186,14 @@ def frames_to_threshold(results: pd.DataFrame, thresholds: Sequence[float] = THR
         for t in thresholds:
             hit = np.flatnonzero(mean >= t - TOL)
             row[threshold_column(t)] = int(frames[hit[0]]) if len(hit) else pd.NA
+        holds = np.minimum.accumulate(mean[::-1])[::-1] >= HOLD - TOL  # at or above HOLD from here on
+        hit = np.flatnonzero((mean >= SOLVED - TOL) & holds)
+        row["solved_at"] = int(frames[hit[0]]) if len(hit) else pd.NA
         rows.append(row)
-    out = pd.DataFrame(rows, columns=CURVE_KEY + ["n_seeds", "last_frame", "final_mean"] + [threshold_column(t) for t in thresholds])
-    for t in thresholds:
-        out[threshold_column(t)] = out[threshold_column(t)].astype("Int64")
+    columns = [threshold_column(t) for t in thresholds] + ["solved_at"]
+    out = pd.DataFrame(rows, columns=CURVE_KEY + ["n_seeds", "last_frame", "final_mean"] + columns)
+    for col in columns:
+        out[col] = out[col].astype("Int64")
     out["last_frame"] = out["last_frame"].astype("Int64")
     return out
 
