@@ -120,7 +120,8 @@ def test_shipped_suite_expands(name, scale):
     for r in runs:
         assert (r.config.obs, r.config.frames, r.config.eval_every_frames) == (sc.obs, sc.frames, sc.eval_every)
         assert set(r.config.priors) == {"policy", "value", "success"}
-    assert (scale == "paper") == all(r.config.obs == "pixels" for r in runs)
+    if scale == "paper":  # the paper's setting is pixels (a cpu scale may be too: fac_pixels_cpu)
+        assert all(r.config.obs == "pixels" for r in runs)
 
 
 def test_fig5_needs_its_oracles(tmp_path, monkeypatch):

@@ -151,7 +151,7 @@ def plot_curves(results: pd.DataFrame, prior_lines: pd.DataFrame | None = None, 
     seeds_txt = ""
     if len(n_seeds):
         lo, hi = int(n_seeds.min()), int(n_seeds.max())
-        seeds_txt = f"mean over {lo} seeds" if lo == hi else f"mean over {lo}-{hi} seeds"
+        seeds_txt = (f"mean over {lo} seed{'s' * (lo != 1)}" if lo == hi else f"mean over {lo}-{hi} seeds")
     head = title or (suites[0] if not multi else None)
     if head or seeds_txt:
         fig.suptitle(" \u00b7 ".join(t for t in (head, seeds_txt) if t), fontsize=11)

@@ -402,7 +402,8 @@ def _readme(df, pl, meta, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, 
           "## Method", "",
           "- Curves use the eval frames every seed of a task and variant has; the band and all intervals are "
           "percentile bootstraps (seeded, so reruns give the same numbers).",
-          "- Frames to threshold: the first eval frame at which the mean over seeds is at least the threshold.",
+          "- Frames to threshold: the first eval frame at which the mean over seeds is at least the threshold; "
+          f"solved: the first eval frame at {SOLVED:.0%} after which the mean never drops below {HOLD:.0%}.",
           "- IQM, mean, P(X > Y) and their stratified bootstrap follow rliable (Agarwal et al., 2021), "
           "implemented in `priorzoo.report.stats` with numpy/scipy.",
           "- With few seeds (the paper uses 3) the intervals are coarse: a bootstrap over 3 values has at most "
