@@ -106,10 +106,11 @@ def offline() -> bool:
 # ---- pull -------------------------------------------------------------------------------------
 def resolve_hub_source(text: str) -> tuple[Path, str]:
     """Download (or find in the cache) a spec's `hf:` source: (snapshot folder, commit sha)."""
-    if text in _RESOLVED_PATHS and _RESOLVED_PATHS[text].is_dir():
+    pin = _PINS.get(text)
+    if text in _RESOLVED_PATHS and _RESOLVED_PATHS[text].is_dir() and pin in (None, RESOLVED_SOURCES[text]):
         return _RESOLVED_PATHS[text], RESOLVED_SOURCES[text]
     repo_id, revision = parse_hub_source(text)
-    path, sha = pull(repo_id, _PINS.get(text, revision))
+    path, sha = pull(repo_id, pin or revision)
     RESOLVED_SOURCES[text], _RESOLVED_PATHS[text] = sha, path
     return path, sha
 
