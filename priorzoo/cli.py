@@ -148,9 +148,9 @@ def bench(
     import torch
 
     from priorzoo.bench.executors import EXECUTORS, execute
-    from priorzoo.checks import writable_dir
     from priorzoo.bench.store import prior_lines, write_bench_report, write_results
     from priorzoo.bench.suite import DEFAULT_SUITE, expand, load_suite
+    from priorzoo.checks import writable_dir
     from priorzoo.errors import unknown
     from priorzoo.locks import DirLock
 
