@@ -193,9 +193,7 @@ def figures(
 ) -> None:
     """Render success-rate curves, frames-to-threshold, IQM and improvement tables, and a report."""
     from priorzoo.bench.store import write_bench_report
-    from priorzoo.report.report import load_results
 
-    load_results(results)  # a missing or malformed table fails before anything is written
     print(f"report: {write_bench_report(results, out=out or Path('reports') / 'figures')}")
 
 
