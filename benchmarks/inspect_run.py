@@ -12,17 +12,14 @@ button" from "never gets near it".
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from priorzoo.agent.drqv2 import DrQV2Agent
-from priorzoo.config import TrainConfig
-from priorzoo.envs import ACTION_DIM, STATE_DIM, MetaWorldEnv
+from priorzoo.envs import MetaWorldEnv
+from priorzoo.rundir import episode_seed, load_agent
 from priorzoo.tasks import get_task
-from priorzoo.train import CHECKPOINT, episode_seed
 
 INSPECT_SPLIT = 3  # episode seeds of their own: not training (0), evaluation (1) or quality (2) ones
 
@@ -33,11 +30,9 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=10)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    cfg = TrainConfig.from_dict(json.loads((args.run / "config.json").read_text()))
+    cfg, agent = load_agent(args.run)
     if cfg.obs != "state":
         raise SystemExit(f"error: {args.run} is a {cfg.obs} run; this reads state agents only")
-    agent = DrQV2Agent(cfg.agent, (STATE_DIM,), ACTION_DIM)
-    agent.load_state_dict(torch.load(args.run / CHECKPOINT, weights_only=True, map_location="cpu")["agent"])
     env = MetaWorldEnv(get_task(cfg.task), cfg.seed, action_repeat=cfg.action_repeat, layout=cfg.layout)
     print(f"{args.run}: {cfg.task}, {cfg.method}, checkpoint at the end of training")
     print(f"{'episode':>7} {'success':>7} {'return':>8} {'closest cm':>10} {'end cm':>7}  end offset object - hand (cm)")

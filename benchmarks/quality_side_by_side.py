@@ -17,7 +17,7 @@ from pathlib import Path
 import pandas as pd
 
 TABLES = {"training-free (prior zoo)": Path("reports/prior_quality/quality.csv"),
-          "learned here (checkpoints/)": Path("reports/learned_priors/quality.csv")}  # fmt: skip
+          "learned here (priorzoo/shipped/)": Path("reports/learned_priors/quality.csv")}  # fmt: skip
 HEADLINE = {"policy": ("success_rate", "success alone"), "value": ("value_spearman", "Spearman with progress")}
 
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
-
 from pathlib import Path
 
 import numpy as np
@@ -30,8 +29,9 @@ from priorzoo.agent.drqv2 import AgentConfig, DrQV2Agent
 from priorzoo.config import make_config
 from priorzoo.envs import MetaWorldEnv
 from priorzoo.priors.base import OBS_KEYS
+from priorzoo.rundir import episode_seed
 from priorzoo.tasks import get_task
-from priorzoo.train import Trainer, episode_seed
+from priorzoo.trainer import Trainer
 
 TASK = "drawer-open"
 

@@ -34,7 +34,7 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +43,7 @@ from torch import nn
 
 from priorzoo.checks import existing_dir
 from priorzoo.errors import UsageError
+from priorzoo.files import atomic_write, load_strict, torch_file_format
 from priorzoo.priors.base import KINDS
 
 FORMAT = "priorzoo-prior"
@@ -149,10 +150,10 @@ def save_prior_checkpoint(folder: str | os.PathLike, module: nn.Module, config: 
         raise UsageError("the module has no parameters or buffers to save")
     # one metadata key only: safetensors writes metadata in hash-map order, so several keys would
     # make the bytes (and the published sha256) differ between two saves of the same weights
-    _atomic(folder / WEIGHTS_NAME, lambda p: save_file(tensors, str(p), metadata={"format": "pt"}))
-    _atomic(folder / CONFIG_NAME, lambda p: p.write_text(config_text(config)))
+    atomic_write(folder / WEIGHTS_NAME, lambda p: save_file(tensors, str(p), metadata={"format": "pt"}))
+    atomic_write(folder / CONFIG_NAME, config_text(config))
     text = render_card(config) if card is None else card
-    _atomic(folder / CARD_NAME, lambda p: p.write_text(text))
+    atomic_write(folder / CARD_NAME, text)
     return folder
 
 
@@ -165,7 +166,7 @@ def load_prior_checkpoint(
     """Rebuild the module with `build(config)` and load the weights strictly; eval mode, CPU."""
     folder = Path(folder)
     if folder.is_file():
-        if folder.suffix in PICKLE_SUFFIXES or _is_pickle(folder):
+        if folder.suffix in PICKLE_SUFFIXES or _is_torch_file(folder):
             raise UsageError(f"'{folder}' is a pickle; priorzoo loads only {WEIGHTS_NAME} in a checkpoint folder")
         raise UsageError(f"'{folder}' is a file; a prior checkpoint is a folder ({', '.join(FILES)})")
     if not folder.is_dir():
@@ -173,9 +174,16 @@ def load_prior_checkpoint(
     config = read_config(folder, kind, name)
     tensors = read_weights(folder)
     module = build(config)
-    check_state_dict(module, tensors, where=f"checkpoint '{folder}'")
-    module.load_state_dict(tensors, strict=True)
+    load_strict(module, tensors, where=f"checkpoint '{folder}'")
     return module.eval(), config
+
+
+def _is_torch_file(path: Path) -> bool:
+    try:
+        torch_file_format(path)
+        return True
+    except UsageError:
+        return False
 
 
 def peek_folder(folder: str | os.PathLike, kind: str | None = None, name: str | None = None) -> str:
@@ -210,40 +218,12 @@ def read_weights(folder: Path) -> dict[str, torch.Tensor]:
     if not path.is_file():
         _refuse_pickles(folder)
         raise UsageError(f"'{folder}' has no {WEIGHTS_NAME}")
-    if _is_pickle(path):
+    if _is_torch_file(path):
         raise UsageError(f"'{path}' is a pickle, not safetensors; priorzoo never unpickles weights")
     try:
         return load_file(str(path), device="cpu")
     except (SafetensorError, OSError, ValueError) as e:
         raise UsageError(f"'{path}' is not a valid safetensors file: {str(e).splitlines()[0]}") from None
-
-
-def check_state_dict(module: nn.Module, tensors: Mapping[str, torch.Tensor], where: str = "checkpoint") -> None:
-    """UsageError naming missing/unexpected keys and shape mismatches against `module`."""
-    expected = module.state_dict()
-    missing = sorted(set(expected) - set(tensors))
-    unexpected = sorted(set(tensors) - set(expected))
-    shapes = sorted(
-        f"{k} {tuple(tensors[k].shape)} vs {tuple(expected[k].shape)}"
-        for k in set(expected) & set(tensors)
-        if tuple(tensors[k].shape) != tuple(expected[k].shape)
-    )
-    parts = [f"{label} {_few(keys)}" for label, keys in
-             (("missing keys", missing), ("unexpected keys", unexpected), ("shape mismatch (checkpoint vs module)", shapes))
-             if keys]  # fmt: skip
-    if parts:
-        raise UsageError(f"{where} does not match its architecture: " + "; ".join(parts))
-
-
-def _few(keys: list[str], n: int = 6) -> str:
-    return ", ".join(keys[:n]) + (f", ... ({len(keys)} in all)" if len(keys) > n else "")
-
-
-def _is_pickle(path: Path) -> bool:
-    """torch.save writes a zip (PK..) or a raw pickle (protocol byte 0x80)."""
-    with open(path, "rb") as f:
-        head = f.read(4)
-    return head.startswith(b"PK\x03\x04") or head[:1] == b"\x80"
 
 
 def _refuse_pickles(folder: Path) -> None:
@@ -252,10 +232,6 @@ def _refuse_pickles(folder: Path) -> None:
         raise UsageError(f"'{folder}' holds pickled weights ({', '.join(pickles)}); priorzoo uses {WEIGHTS_NAME} only")
 
 
-def _atomic(path: Path, write: Callable[[Path], Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    write(tmp)
-    os.replace(tmp, path)
 
 
 # ---- the folder as uploaded -------------------------------------------------------------------

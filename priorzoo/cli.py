@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -33,7 +32,7 @@ def tasks(all: Annotated[bool, typer.Option("--all", help="every Meta-World MT1 
 def train(
     task: Annotated[str, typer.Option(help="task name, e.g. drawer-open (see `priorzoo tasks`)")] = "drawer-open",
     obs: Annotated[str, typer.Option(help="what the agent sees: state or pixels")] = "pixels",
-    method: Annotated[str, typer.Option(help="fac, drqv2 (dense reward) or drqv2-success (0/1 reward)")] = "fac",
+    method: Annotated[str, typer.Option(help="fac (the paper's), drqv2 (dense reward), drqv2-success (0/1 reward), sac-fac; `priorzoo methods` lists them")] = "fac",
     prior: PriorOpt = None,
     frames: Annotated[int, typer.Option(help="environment frames to train for", callback=POSITIVE)] = 1_000_000,
     seed: Annotated[int, typer.Option(help=f"0 to {SEED_MAX}", callback=SEED)] = 1,
@@ -54,13 +53,15 @@ def train(
 
     from priorzoo.config import make_config, parse_settings
     from priorzoo.tasks import get_task
-    from priorzoo.train import train as run
+    from priorzoo.trainer import train as run
 
     get_task(task)
-    settings = parse_settings(set_ or [])
+    settings = parse_settings(set_ or [], method)
+    if bf16:  # an agent setting: only agents that have it accept it
+        settings["bf16"] = True
     cfg = make_config(task, obs=obs, method=method, priors=tuple(prior or ()), alpha=alpha, beta=beta, preset=preset,
                       frames=frames, seed=seed, eval_every_frames=eval_every, checkpoint_every_frames=eval_every,
-                      eval_episodes=eval_episodes, layout=layout, bf16=bf16, device=device, **settings)  # fmt: skip
+                      eval_episodes=eval_episodes, layout=layout, device=device, **settings)  # fmt: skip
     if threads:
         torch.set_num_threads(threads)
     out = out or Path("runs") / f"{task}-{method}-{obs}-s{seed}"
@@ -69,17 +70,29 @@ def train(
     print(f"done: {out}  frame {last['frame']}  success {last['success_rate']:.0%}  (eval.csv has {len(rows)} evaluations)")
 
 
+@app.command()
+def methods() -> None:
+    """Every registered method: its agent, default priors, reward and presets."""
+    from priorzoo.methods import METHODS
+
+    print(f"{'method':<14} {'agent':<6} {'reward':<22} {'presets (default)':<36} about")
+    for m in METHODS.values():
+        reward = "dense (Meta-World)" if m.reward.source == "dense" else f"priors, alpha {m.reward.alpha:g}"
+        presets = ", ".join(p + "".join(f" ({o})" for o, d in m.default_preset.items() if d == p) for p in m.presets)
+        print(f"{m.name:<14} {m.agent:<6} {reward:<22} {presets or '-':<36} {m.help}")
+
+
 @priors_app.command("list")
 def priors_list() -> None:
-    """Every registered prior provider: kind, name, parameters, needs, description."""
+    """Every registered prior provider: kind, name, parameters, needs, distribution, description."""
     from priorzoo.priors import list_priors
 
-    print(f"{'kind':<8} {'spec':<24} {'needs':<28} description")
+    print(f"{'kind':<8} {'spec':<24} {'needs':<28} {'from':<10} description")
     for kind in ("policy", "value", "success"):
-        print(f"{kind:<8} {'none':<24} {'-':<28} switched off (the paper's ablation)")
+        print(f"{kind:<8} {'none':<24} {'-':<28} {'priorzoo':<10} switched off (the paper's ablation)")
         for p in list_priors(kind):
             sig = p.signature() + (":POLICY" if p.wraps else "") + ("[@PATH]" if p.shipped else "@PATH" if p.checkpoint else "")
-            print(f"{kind:<8} {sig:<24} {p.requirements():<28} {p.description}")
+            print(f"{kind:<8} {sig:<24} {p.requirements():<28} {p.distribution:<10} {p.description}")
 
 
 @priors_app.command("show")
@@ -130,7 +143,7 @@ def priors_eval(
 
 @app.command()
 def bench(
-    suite: Annotated[Optional[str], typer.Argument(help="suite name in benchmarks/suites or a .toml path")] = None,
+    suite: Annotated[Optional[str], typer.Argument(help="suite name in priorzoo/suites or a .toml path")] = None,
     prior: PriorOpt = None,
     tasks: Annotated[Optional[str], typer.Option(help="comma-separated tasks (default: the suite's)")] = None,
     variants: Annotated[Optional[str], typer.Option(help="comma-separated variant names (default: all)")] = None,
@@ -145,45 +158,15 @@ def bench(
     dry_run: Annotated[bool, typer.Option("--dry-run", help="list the runs and exit")] = False,
 ) -> None:
     """Run a suite of FAC variants over tasks x seeds; keep every result; render the report."""
-    import torch
+    from priorzoo.bench.run import run_bench
 
-    from priorzoo.bench.executors import EXECUTORS, execute
-    from priorzoo.bench.store import prior_lines, write_bench_report, write_results
-    from priorzoo.bench.suite import DEFAULT_SUITE, expand, load_suite
-    from priorzoo.checks import writable_dir
-    from priorzoo.errors import unknown
-    from priorzoo.locks import DirLock
+    run_bench(suite, out, tuple(prior or ()), _names(tasks), _names(variants), seeds, frames, obs, scale, workers,
+              executor, address, dry_run)  # fmt: skip
 
-    if executor not in EXECUTORS:  # before --out is created
-        raise unknown("executor", executor, EXECUTORS)
-    s = load_suite(suite or DEFAULT_SUITE)
-    scale = scale or ("paper" if torch.cuda.is_available() else "cpu")
-    task_list = tuple(t.strip() for t in tasks.split(",")) if tasks else None
-    variant_list = tuple(v.strip() for v in variants.split(",")) if variants else None
-    runs = expand(s, scale, tuple(prior or ()), task_list, seeds, frames, obs, variant_list)
-    out = out or Path("runs") / "bench" / f"{s.name}-{scale}"
-    hw = f"GPU {torch.cuda.get_device_name()}" if torch.cuda.is_available() else f"{os.cpu_count()} CPU cores, no GPU"
-    print(f"suite {s.name} ({s.description}); scale {scale} ({hw}); {len(runs)} runs -> {out}")
-    if dry_run:
-        for r in runs:
-            print(f"  {r.label:<60} {r.config.obs} {r.config.frames} frames  {' '.join(r.config.priors.values())}")
-        return
-    writable_dir(out, "bench directory")
-    with DirLock(out, "bench"):
-        failed = execute(runs, out, workers, executor, address)
-        results = write_results(out, runs)
-        print(f"results: {results}")
-        for task in sorted({r.task for r in runs}):  # the suite's lines and every policy prior used
-            used = (r.config.priors["policy"] for r in runs if r.task == task)
-            prior_lines(out, tuple(dict.fromkeys((*s.lines, *(p for p in used if p != "policy=none")))), [task])
-        try:
-            print(f"report: {write_bench_report(out, {'scale': scale})}")
-        except UsageError as e:  # e.g. every run failed: say so below, not 'no rows'
-            if not failed:
-                raise
-            print(f"report: not written ({e})")
-    if failed:
-        raise UsageError(f"{failed} run(s) failed; see the messages above and re-run to retry them")
+
+def _names(text: str | None) -> tuple[str, ...] | None:
+    """A comma-separated option as names (None: not given)."""
+    return tuple(t.strip() for t in text.split(",")) if text else None
 
 
 @app.command()

@@ -6,35 +6,19 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
+from priorzoo.agent import agent_entry
 from priorzoo.agent.drqv2 import AgentConfig
-from priorzoo.agent.replay import RewardConfig
 from priorzoo.checks import check_range, check_seed
 from priorzoo.errors import UsageError, unknown
-from priorzoo.priors.set import DEFAULT_SPECS, resolve_specs
+from priorzoo.methods import get_method, preset_of
+from priorzoo.priors.set import resolve_specs
+from priorzoo.replay import RewardConfig
 
 OBS_MODES = ("state", "pixels")
-
-# method -> (the priors it uses unless overridden, its reward)
-METHODS: dict[str, tuple[dict[str, str], RewardConfig]] = {
-    "fac": (DEFAULT_SPECS, RewardConfig("priors", alpha=100.0)),
-    # the paper's baselines: DrQ-v2 with Meta-World's dense reward, and with the 0/1 success only
-    "drqv2": ({"policy": "none", "value": "none", "success": "none"}, RewardConfig("dense")),
-    "drqv2-success": ({"policy": "none", "value": "none", "success": "env"}, RewardConfig("priors", alpha=1.0)),
-}
-
-
-# FAC's settings beyond DrQ-v2's, by preset. "paper" is the seed paper's FAC exactly (alpha 100,
-# beta 1, no extension) and the pixel default; "cpu" is the state default, measured to learn on a
-# CPU budget (reports/fac_cpu/README.md gives every difference and its numbers).
-PRESETS: dict[str, dict[str, dict]] = {
-    "paper": {"reward": {}, "agent": {}},
-    "cpu": {"reward": {"alpha": 1.0}, "agent": {"prior_warmup": True, "prior_gate": True, "success_bc": 1.0}},
-}
-
-
-def default_preset(obs: str) -> str:
-    return "cpu" if obs == "state" else "paper"
+# what turns off with `policy=none`, in agents that have it: no pull toward a prior, nothing to act on
+NO_POLICY_PRIOR = {"beta": 0.0, "prior_warmup": False, "prior_gate": False}
 
 
 @dataclass
@@ -59,7 +43,7 @@ class TrainConfig:
     eval_every_frames: int = 10_000
     eval_episodes: int = 20
     checkpoint_every_frames: int = 10_000
-    agent: AgentConfig = field(default_factory=AgentConfig)
+    agent: Any = field(default_factory=AgentConfig)  # the config of the method's agent
 
     # fields that may change when a run is resumed (extend it, or watch it differently)
     RESUMABLE = ("frames", "eval_every_frames", "checkpoint_every_frames")
@@ -71,7 +55,7 @@ class TrainConfig:
     def from_dict(cls, d: dict) -> TrainConfig:
         d = dict(d)
         d["reward"] = RewardConfig(**d["reward"])
-        d["agent"] = AgentConfig(**d["agent"])
+        d["agent"] = agent_entry(get_method(d["method"]).agent).config(**d["agent"])
         return cls(**d)
 
     def differences(self, other: TrainConfig) -> list[str]:
@@ -93,36 +77,39 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return out
 
 
-# `--set` keys -> (low, high, low excluded): the accepted range of each
+# `--set` keys of the run (the agent adds its own) -> (low, high, low excluded)
 SETTABLE: dict[str, tuple[float | None, float | None, bool]] = {
-    "q_norm": (0, None, False), "prior_warmup": (0, 1, False), "prior_gate": (0, 1, False),
-    "success_bc": (0, None, False), "reward_scale": (0, None, True),
-    "lr": (0, None, True), "feature_dim": (1, None, False), "hidden_dim": (1, None, False),
-    "critic_target_tau": (0, 1, True), "std_init": (0, None, False), "std_final": (0, None, False),
-    "std_steps": (1, None, False), "stddev_clip": (0, None, False), "num_expl_steps": (0, None, False),
-    "action_repeat": (1, None, False), "frame_stack": (1, None, False), "image_size": (16, None, False),
-    "num_seed_frames": (0, None, False), "update_every_steps": (1, None, False), "batch_size": (1, None, False),
-    "nstep": (1, None, False), "discount": (0, 1, False), "replay_capacity": (1, None, False),
+    "reward_scale": (0, None, True), "action_repeat": (1, None, False), "frame_stack": (1, None, False),
+    "image_size": (16, None, False), "num_seed_frames": (0, None, False), "update_every_steps": (1, None, False),
+    "batch_size": (1, None, False), "nstep": (1, None, False), "discount": (0, 1, False),
+    "replay_capacity": (1, None, False),
 }  # fmt: skip
 
 
-def parse_settings(items: list[str] | tuple[str, ...]) -> dict:
+def settable(method: str = "fac") -> dict[str, tuple[float | None, float | None, bool]]:
+    """Every `--set` key of a method, with its accepted range."""
+    return {**SETTABLE, **agent_entry(get_method(method).agent).settable}
+
+
+def parse_settings(items: list[str] | tuple[str, ...], method: str = "fac") -> dict:
     """`--set KEY=VALUE` pairs (hyperparameters the CLI has no option for) as typed overrides."""
-    types = {f.name: f.type for f in (*dataclasses.fields(AgentConfig), *dataclasses.fields(TrainConfig))}
+    keys = settable(method)
+    agent_config = agent_entry(get_method(method).agent).config
+    types = {f.name: f.type for f in (*dataclasses.fields(agent_config), *dataclasses.fields(TrainConfig))}
     types["reward_scale"] = "float"
     out = {}
     for item in items:
         key, eq, text = item.partition("=")
         if not eq:
             raise UsageError(f"bad --set '{item}': expected KEY=VALUE, e.g. lr=3e-4")
-        if key not in SETTABLE:
-            raise unknown("--set key", key, SETTABLE)
+        if key not in keys:
+            raise unknown(f"--set key of method '{method}'", key, keys)
         cast = float if types[key] == "float" else int
         try:
             out[key] = cast(text)
         except ValueError:
             raise UsageError(f"bad --set '{item}': '{text}' is not a{'' if cast is int else ' real'} number") from None
-        check_range(f"--set {key}", out[key], *SETTABLE[key])
+        check_range(f"--set {key}", out[key], *keys[key])
         if types[key] == "bool":  # a switch: 0 or 1
             out[key] = bool(out[key])
     return out
@@ -131,33 +118,38 @@ def parse_settings(items: list[str] | tuple[str, ...]) -> dict:
 def make_config(task: str, obs: str = "pixels", method: str = "fac", priors: tuple[str, ...] = (),
                 alpha: float | None = None, beta: float | None = None, preset: str | None = None,
                 **overrides) -> TrainConfig:  # fmt: skip
-    """DrQ-v2's settings for `obs`, the method's priors and reward, FAC's `preset` (default: "cpu"
-    for state, "paper" for pixels; baselines take none), then the user's overrides."""
+    """The method's agent with its settings for `obs`, its priors and reward, its `preset` (FAC:
+    "cpu" for state, "paper" for pixels; baselines have none), then the user's overrides."""
     if obs not in OBS_MODES:
         raise unknown("observation mode", obs, OBS_MODES)
-    if method not in METHODS:
-        raise unknown("method", method, METHODS)
-    if preset is not None and preset not in PRESETS:
-        raise unknown("preset", preset, PRESETS)
-    default_priors, reward = METHODS[method]
-    specs = resolve_specs(priors, defaults=default_priors)
-    agent = AgentConfig(obs=obs)
-    if obs == "state":  # MLPs sized for a CPU; the exploration schedule of the state prototype
-        agent = dataclasses.replace(agent, hidden_dim=256, std_steps=50_000)
-    if method == "fac":
-        chosen = PRESETS[preset or default_preset(obs)]
-        agent = dataclasses.replace(agent, **chosen["agent"])
-        reward = dataclasses.replace(reward, **chosen["reward"])
+    m = get_method(method)
+    entry = agent_entry(m.agent)
+    if obs not in entry.observations:
+        raise UsageError(f"method '{method}' runs with --obs {' or '.join(entry.observations)}, not '{obs}'")
+    chosen = preset_of(m, preset, obs)
+    specs = resolve_specs(priors, defaults=m.priors)
+    agent = entry.config(obs=obs)
+    if obs == "state":
+        agent = dataclasses.replace(agent, **entry.state)
+    agent = dataclasses.replace(agent, **chosen.get("agent", {}))
+    reward = dataclasses.replace(m.reward, **chosen.get("reward", {}))
     if "reward_scale" in overrides:
         reward = dataclasses.replace(reward, scale=overrides.pop("reward_scale"))
-    agent_fields = {f.name for f in dataclasses.fields(AgentConfig)}
+    agent_fields = {f.name for f in dataclasses.fields(agent)}
+    run_fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"task", "obs", "method", "priors", "reward", "agent"}
+    for key in overrides:
+        if key not in agent_fields | run_fields:
+            accepted = ", ".join(sorted(agent_fields | run_fields))
+            raise UsageError(f"method '{method}' (agent '{m.agent}') has no setting '{key}'; accepted: {accepted}")
     agent = dataclasses.replace(agent, **{k: v for k, v in overrides.items() if k in agent_fields})
     overrides = {k: v for k, v in overrides.items() if k not in agent_fields}
     if beta is not None:
+        if "beta" not in agent_fields:
+            raise UsageError(f"method '{method}' has no policy-prior weight (--beta)")
         check_range("--beta", beta, 0)
         agent = dataclasses.replace(agent, beta=beta)
-    if specs["policy"].name == "none":  # no policy prior: no pull toward one, nothing to act on
-        agent = dataclasses.replace(agent, beta=0.0, prior_warmup=False, prior_gate=False)
+    if specs["policy"].name == "none":
+        agent = dataclasses.replace(agent, **{k: v for k, v in NO_POLICY_PRIOR.items() if k in agent_fields})
     if alpha is not None:
         check_range("--alpha", alpha, 0)
         reward = dataclasses.replace(reward, alpha=alpha)

@@ -27,8 +27,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from priorzoo.checks import writable_dir
 from priorzoo.checkpoint import FILES, validate_folder
+from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError
 
 PREFIX = "hf:"

@@ -11,7 +11,8 @@ from typing import Annotated, Optional
 
 import typer
 
-CHECKPOINTS_ROOT = Path("checkpoints")  # where shipped checkpoint folders live
+from priorzoo.paths import SHIPPED_IN_CHECKOUT as CHECKPOINTS_ROOT  # where shipped checkpoint folders live
+
 CARDS_DIR = Path("model_cards")
 
 

@@ -9,8 +9,9 @@ from __future__ import annotations
 import json
 import os
 
-import priorzoo.config as config
 from conftest import with_state_priors
+
+import priorzoo.config as config
 
 TINY = dict(num_seed_frames=500, batch_size=32, hidden_dim=32, replay_capacity=100_000)
 TINY.update(json.loads(os.environ.get("PRIORZOO_TINY_EXTRA", "{}")))

@@ -35,10 +35,13 @@ STATE_PRIORS = ("policy=discretized", "value=none", "success=env")
 
 
 def with_state_priors(priors: tuple[str, ...], method: str = "fac") -> tuple[str, ...]:
+    from priorzoo.methods import get_method
     from priorzoo.priors import parse_spec
 
+    if not get_method(method).takes_priors:  # a baseline keeps its own priors
+        return tuple(priors)
     named = {parse_spec(p).kind for p in priors}
-    return tuple(priors) + tuple(p for p in STATE_PRIORS if parse_spec(p).kind not in named and method == "fac")
+    return tuple(priors) + tuple(p for p in STATE_PRIORS if parse_spec(p).kind not in named)
 
 
 def tiny_config(task: str = "drawer-close", **overrides):
@@ -108,7 +111,7 @@ def render_env(task):
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
     """A finished tiny state FAC run on drawer-close (config, rows, run dir)."""
-    from priorzoo.train import train
+    from priorzoo.trainer import train
 
     out = tmp_path_factory.mktemp("tiny") / "run"
     cfg = tiny_config()

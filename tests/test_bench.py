@@ -17,13 +17,13 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
 from conftest import ROOT, popen_cli, run_cli, subprocess_env
+
 from priorzoo.bench.executors import execute, ray_runtime_env
 from priorzoo.bench.store import RESULT_COLUMNS, collect, is_finished, write_bench_report, write_results
 from priorzoo.bench.suite import SCALES, available_suites, expand, load_suite
-from priorzoo.config import PRESETS
 from priorzoo.errors import UsageError
+from priorzoo.methods import PRESETS
 from priorzoo.tasks import PAPER_TASKS
 
 FRAMES, EVAL_EVERY = 1000, 500

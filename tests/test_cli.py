@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import pytest
-
 from conftest import run_cli
+
 from priorzoo.priors import list_priors
 from priorzoo.tasks import PAPER_TASKS
 

@@ -1,20 +1,20 @@
-"""FAC's default priors are the learned ones shipped in checkpoints/, and a run with them stores
+"""FAC's default priors are the learned ones shipped in priorzoo/shipped/, and a run with them stores
 what each prior says about each stored observation (priors run once per finished episode)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
-from conftest import ROOT, run_cli
 from priorzoo.config import make_config
 from priorzoo.envs import MetaWorldEnv
 from priorzoo.errors import UsageError
-from priorzoo.priors import DEFAULT_SPECS, PriorSet, build_prior, resolve_specs
-from priorzoo.priors import vip
+from priorzoo.paths import SHIPPED_DIR
+from priorzoo.priors import DEFAULT_SPECS, PriorSet, build_prior, resolve_specs, vip
 from priorzoo.priors.registry import CHECKPOINTS_ENV, get_provider, source_of
+from priorzoo.rundir import episode_seed
 from priorzoo.tasks import get_task
-from priorzoo.train import episode_seed
 
 TASK = "button-press-topdown"
 
@@ -26,7 +26,7 @@ def test_defaults_are_the_shipped_learned_priors():
     assert PriorSet.needs(specs) == {"frame", "success"}  # a state agent's run renders for them
     for kind in ("policy", "value"):
         path = source_of(specs[kind], get_provider(specs[kind]))
-        assert path.parent == ROOT / "checkpoints" and (path / "model.safetensors").is_file()
+        assert path.parent == SHIPPED_DIR and (path / "model.safetensors").is_file()
 
 
 def test_a_missing_shipped_checkpoint_is_a_one_line_error(tmp_path, monkeypatch):

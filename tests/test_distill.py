@@ -10,19 +10,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from conftest import ROOT, subprocess_env
+
 from priorzoo.checkpoint import check_cards, find_checkpoints, read_config
 from priorzoo.distill.data import EpisodeRecord, load_episodes, split_episodes
 from priorzoo.distill.idm import IDMSettings, PairBatches, action_errors, idm_loss, label_actions, load_idm, run_idm
 from priorzoo.distill.indomain_vip import VIPSettings, run_vip, vip_loss
-from priorzoo.distill.nets import GoalEmbedding, InverseDynamics
 from priorzoo.distill.policy import PolicySettings, run_policy
 from priorzoo.distill.report import LEARNED, write_quality_report
 from priorzoo.distill.success import SuccessSettings, choose_threshold, run_success
 from priorzoo.distill.training import FitSettings, fit
 from priorzoo.distill.videos import load_videos
 from priorzoo.errors import UsageError
+from priorzoo.nets import GoalEmbedding, InverseDynamics
+from priorzoo.paths import SHIPPED_DIR
 from priorzoo.priors import build_prior
 from priorzoo.tasks import get_task
 
@@ -219,7 +220,7 @@ def test_video_folders_png_and_mp4(tmp_path):
         load_videos(tmp_path / "videos")
 
 
-SHIPPED = ROOT / "checkpoints"
+SHIPPED = SHIPPED_DIR
 
 
 def shipped() -> dict[str, Path]:

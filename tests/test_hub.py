@@ -27,10 +27,20 @@ import torch
 from torch import nn
 
 from priorzoo.checkpoint import (
-    CARD_NAME, CONFIG_NAME, FILES, WEIGHTS_NAME, check_cards, load_prior_checkpoint, read_config,
-    render_card, require_task, save_prior_checkpoint, sync_cards,
+    CARD_NAME,
+    CONFIG_NAME,
+    FILES,
+    WEIGHTS_NAME,
+    check_cards,
+    load_prior_checkpoint,
+    read_config,
+    render_card,
+    require_task,
+    save_prior_checkpoint,
+    sync_cards,
 )  # fmt: skip
 from priorzoo.errors import UsageError
+from priorzoo.paths import SHIPPED_DIR
 from priorzoo.priors import registry
 from priorzoo.priors.base import ValuePrior
 
@@ -212,8 +222,8 @@ def test_sync_cards_and_check(tmp_path):
 
 
 def test_shipped_model_cards_are_up_to_date():
-    """Every checkpoint shipped under checkpoints/ has its card regenerated (`priorzoo cards`)."""
-    assert check_cards(ROOT / "checkpoints", ROOT / "model_cards") == []
+    """Every checkpoint shipped under priorzoo/shipped/ has its card regenerated (`priorzoo cards`)."""
+    assert check_cards(SHIPPED_DIR, ROOT / "model_cards") == []
 
 
 # ---- publish --dry-run ------------------------------------------------------------------------

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from priorzoo.errors import UsageError
-from priorzoo.priors import ValuePrior, register_prior
-from priorzoo.priors import registry
+from priorzoo.priors import ValuePrior, register_prior, registry
 from priorzoo.priors.base import SuccessPrior
 from priorzoo.priors.quality import COLUMNS, EnvCache, evaluate_prior, load_rows, markdown, quality_table
 

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from priorzoo.agent.replay import (Replay, RewardConfig, fac_reward, stack_indices, stacked_frames,
-                                   transition_rewards)
+from priorzoo.replay import Replay, RewardConfig, fac_reward, stack_indices, stacked_frames, transition_rewards
 
 T = 6  # agent steps per synthetic episode (T + 1 observations)
 NSTEP, DISCOUNT = 3, 0.9
@@ -136,7 +135,7 @@ def test_replay_pixels_stacks_like_the_trainer_acts():
     """The obs the agent acted on (Trainer.agent_obs) equals the obs replay samples for it."""
     from types import SimpleNamespace
 
-    from priorzoo.train import Trainer
+    from priorzoo.trainer import Trainer
 
     fields = {**FIELDS, "frame": ((3, 2, 2), np.uint8)}
     replay = make_replay(fields=fields, obs_key="frame", frame_stack=3)

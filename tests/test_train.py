@@ -13,13 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from conftest import popen_cli, run_cli, tiny_config
+
 from priorzoo.config import TrainConfig
 from priorzoo.errors import UsageError
 from priorzoo.priors import build_prior
+from priorzoo.rundir import CHECKPOINT, episode_seed
 from priorzoo.tasks import get_task
-from priorzoo.train import CHECKPOINT, EVAL_FIELDS, TRAIN_FIELDS, Trainer, episode_seed, train
+from priorzoo.trainer import EVAL_FIELDS, TRAIN_FIELDS, Trainer, train
 
 
 def read_csv(path: Path) -> list[dict]:

@@ -112,9 +112,9 @@ def _without(state, key):
 @pytest.mark.parametrize(
     "case, problem",
     [
-        ("missing", "missing convnet.layer3.1.bn2.running_mean"),
-        ("renamed", "missing convnet.fc.weight; unexpected convnet.fc.weights"),
-        ("shape", "convnet.fc.weight has shape (1000, 2048), expected (1024, 2048) (2 tensors differ)"),
+        ("missing", "missing keys convnet.layer3.1.bn2.running_mean"),
+        ("renamed", "missing keys convnet.fc.weight; unexpected keys convnet.fc.weights"),
+        ("shape", "shape mismatch (checkpoint vs module) convnet.fc.bias (1000,) vs (1024,), convnet.fc.weight (1000, 2048) vs (1024, 2048)"),
         ("no-vip-key", "no 'vip' entry (found: state_dict)"),
         ("pickled", "pickled objects (argparse.Namespace) that only load with weights_only=False"),
         ("garbage", "is not a torch checkpoint"),

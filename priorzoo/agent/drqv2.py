@@ -3,7 +3,7 @@
 Read top to bottom: the pixel encoder and random-shift augmentation, actor and twin critic,
 then `DrQV2Agent.update`. FAC changes DrQ-v2 in two places only:
   - the actor loss adds `beta * ||a - M_pi(s)||^2` (marked "FAC" below);
-  - the reward is computed from the priors in the replay buffer (priorzoo.agent.replay).
+  - the reward is computed from the priors in the replay buffer (priorzoo.replay).
 With beta = 0 and an environment reward this is plain DrQ-v2.
 
 `obs="pixels"` is DrQ-v2 exactly (FACTS.md); `obs="state"` swaps the conv encoder for the
@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+from priorzoo.agent.base import register_agent
 
 
 @dataclass
@@ -165,6 +167,18 @@ def sample_action(mu: torch.Tensor, std: float, clip: float | None) -> torch.Ten
     return x - x.detach() + clamped.detach()
 
 
+# `--set` keys of this agent -> (low, high, low excluded)
+SETTABLE = {
+    "q_norm": (0, None, False), "prior_warmup": (0, 1, False), "prior_gate": (0, 1, False),
+    "success_bc": (0, None, False), "lr": (0, None, True), "feature_dim": (1, None, False),
+    "hidden_dim": (1, None, False), "critic_target_tau": (0, 1, True), "std_init": (0, None, False),
+    "std_final": (0, None, False), "std_steps": (1, None, False), "stddev_clip": (0, None, False),
+    "num_expl_steps": (0, None, False),
+}  # fmt: skip
+
+
+# With the state: MLPs sized for a CPU, the exploration schedule of the state prototype.
+@register_agent("drqv2", config=AgentConfig, state={"hidden_dim": 256, "std_steps": 50_000}, settable=SETTABLE)
 class DrQV2Agent:
     def __init__(self, cfg: AgentConfig, obs_shape: tuple[int, ...], action_dim: int = 4) -> None:
         self.cfg, self.action_dim = cfg, action_dim

@@ -86,7 +86,7 @@ def run_one(run: RunSpec, root: Path, threads: int, pins: dict[str, str], cwd: s
     import torch
 
     from priorzoo.hub import pin_sources
-    from priorzoo.train import train
+    from priorzoo.trainer import train
 
     if cwd is not None and os.path.isdir(cwd):
         os.chdir(cwd)
@@ -160,7 +160,9 @@ def _run_local(todo, runs, root, workers, address, log, pins) -> int:
 def ray_runtime_env() -> dict:
     """What every Ray worker gets: our MUJOCO_GL, and this checkout of priorzoo first on its path
     (on a cluster: the same clone path on every node, as the README says)."""
-    checkout = str(Path(__file__).resolve().parents[2])
+    from priorzoo.paths import SOURCE_ROOT
+
+    checkout = str(SOURCE_ROOT)
     return {"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
                          "PYTHONPATH": f"{checkout}{os.pathsep}${{PYTHONPATH}}"}}  # fmt: skip
 

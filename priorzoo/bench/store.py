@@ -14,13 +14,13 @@ OUT/.lock at a time (priorzoo.locks), and each trainer holds its run directory's
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import pandas as pd
 
 from priorzoo.bench.suite import RunSpec
 from priorzoo.errors import UsageError
+from priorzoo.files import atomic_write
 
 RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "return", "wall_time",
                   "obs", "method", "policy", "value", "success", "run_id", "sources"]  # fmt: skip
@@ -33,9 +33,7 @@ def write_run_meta(run: RunSpec, directory: Path, sources: dict[str, str]) -> No
     directory.mkdir(parents=True, exist_ok=True)
     meta = {"suite": run.suite, "task": run.task, "variant": run.variant, "seed": run.seed,
             "run_id": run.run_id, "sources": sources, "commit": code_commit()}  # fmt: skip
-    tmp = directory / "run.json.tmp"
-    tmp.write_text(json.dumps(meta, indent=2))
-    os.replace(tmp, directory / "run.json")
+    atomic_write(directory / "run.json", json.dumps(meta, indent=2))
 
 
 def is_finished(run: RunSpec, directory: Path) -> bool:
@@ -82,11 +80,7 @@ def collect(out: Path, runs: list[RunSpec] | None = None) -> pd.DataFrame:
 def write_results(out: Path, runs: list[RunSpec] | None = None) -> Path:
     """Rebuild OUT/results.csv from the run directories (see `collect`), atomically."""
     table = collect(out, runs)
-    path = out / "results.csv"
-    tmp = out / "results.csv.tmp"
-    table.to_csv(tmp, index=False)
-    os.replace(tmp, path)
-    return path
+    return atomic_write(out / "results.csv", lambda tmp: table.to_csv(tmp, index=False))
 
 
 def prior_lines(out: Path, specs: tuple[str, ...] = (), tasks: list[str] | None = None) -> pd.DataFrame | None:
@@ -109,9 +103,8 @@ def write_bench_report(results: Path, meta: dict | None = None, out: Path | None
     """The report (figure, tables, Markdown) of a bench directory or results CSV."""
     import sys
 
-    from priorzoo.report.report import collect_meta, load_results, write_report
-
     from priorzoo.bench.suite import load_suite
+    from priorzoo.report.report import collect_meta, load_results, write_report
 
     folder = results if results.is_dir() else results.parent
     table = load_results(results)

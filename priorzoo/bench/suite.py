@@ -1,4 +1,4 @@
-"""Benchmark suites: small declarative TOML files in benchmarks/suites/.
+"""Benchmark suites: small declarative TOML files, shipped in priorzoo/suites/ (or any path).
 
     name = "fig3"
     description = "..."
@@ -33,10 +33,11 @@ from pathlib import Path
 from priorzoo.checks import check_range
 from priorzoo.config import TrainConfig, make_config
 from priorzoo.errors import UsageError, unknown
+from priorzoo.methods import get_method
+from priorzoo.paths import SUITES_DIR
 from priorzoo.priors.spec import parse_spec
 from priorzoo.tasks import get_task
 
-SUITES_DIR = Path(__file__).resolve().parents[2] / "benchmarks" / "suites"
 SCALES = ("paper", "cpu")
 DEFAULT_SUITE = "fac"  # what `priorzoo bench` runs with no suite named
 
@@ -48,7 +49,7 @@ class Variant:
     priors: tuple[str, ...] = ()
     alpha: float | None = None
     beta: float | None = None
-    preset: str | None = None  # FAC's preset (priorzoo.config.PRESETS); default: the obs mode's
+    preset: str | None = None  # the method's preset (priorzoo.methods); default: the obs mode's
     train: dict = field(default_factory=dict)  # settings of this variant, over the scale's
     seeds: int | None = None  # at most this many seeds for this variant (e.g. a costly reference)
 
@@ -103,11 +104,13 @@ def variant_slug(name: str) -> str:
 
 
 def _train_settings() -> tuple[str, ...]:
-    """What a scale's `train` table may set: TrainConfig and AgentConfig fields, less those the
-    suite or the command line sets itself (task, obs, method, frames, seed, priors, eval cadence)."""
-    from priorzoo.agent.drqv2 import AgentConfig
+    """What a scale's `train` table may set: TrainConfig fields and those of every agent's config
+    (make_config refuses one the variant's agent lacks), less those the suite or the command line
+    sets itself (task, obs, method, frames, seed, priors, eval cadence)."""
+    from priorzoo.agent import AGENTS
 
-    fields = {f.name for f in dataclasses.fields(TrainConfig)} | {f.name for f in dataclasses.fields(AgentConfig)}
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    fields |= {f.name for entry in AGENTS.values() for f in dataclasses.fields(entry.config)}
     fields -= {"task", "obs", "method", "frames", "seed", "priors", "reward", "agent", "beta",
                "eval_every_frames", "checkpoint_every_frames", "eval_episodes"}  # fmt: skip
     return tuple(sorted(fields | {"reward_scale"}))
@@ -190,7 +193,7 @@ def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tup
                     continue
                 own = {parse_spec(s).kind: s for s in variant.priors}
                 # Baselines keep their own priors: a `--prior` override must not turn DrQ-v2 into FAC.
-                chosen = {**base, **user, **own} if variant.method == "fac" else own
+                chosen = {**base, **user, **own} if get_method(variant.method).takes_priors else own
                 priors = tuple(s.replace("{task}", task) for s in chosen.values())  # wherever the spec came from
                 cfg = make_config(task, obs=obs or sc.obs, method=variant.method, priors=priors,
                                   alpha=variant.alpha, beta=variant.beta, preset=variant.preset, seed=seed,

@@ -19,6 +19,7 @@ from typing import Annotated, Optional
 import typer
 
 from priorzoo.checks import NON_NEGATIVE, POSITIVE, SEED, bounded
+from priorzoo.paths import SHIPPED_IN_CHECKOUT
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
                   help="Train learned priors from rendered rollouts and videos.")
@@ -160,7 +161,7 @@ def vip(
 
 @app.command()
 def report(
-    checkpoints: Annotated[Path, typer.Option(help="root of the shipped checkpoints")] = Path("checkpoints"),
+    checkpoints: Annotated[Path, typer.Option(help="root of the shipped checkpoints")] = SHIPPED_IN_CHECKOUT,
     csv: Annotated[Path, typer.Option(help="the quality CSV the pipelines filled (--report-csv)")] = Path(
         "reports/learned_priors/quality.csv"),
     out: Annotated[Path, typer.Option(help="Markdown report to write")] = Path("reports/learned_priors/quality.md"),

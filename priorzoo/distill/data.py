@@ -26,18 +26,19 @@ env exists at a time (several GL contexts in one process can draw into each othe
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from priorzoo.checks import check_range, writable_dir
 from priorzoo.errors import UsageError
+from priorzoo.files import atomic_write
 from priorzoo.tasks import PAPER_TASKS, Task, get_task
 
 DATA_SPLIT = 3  # episode-seed split of distillation data (0 train, 1 eval, 2 quality meters)
@@ -121,7 +122,7 @@ def check_manifest(out: Path, manifest: dict) -> None:
             raise UsageError(f"'{out}' holds data made with other settings ({', '.join(diff)}); "
                              "use another --out or the same settings")  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
-    _atomic_text(path, json.dumps(manifest, indent=2) + "\n")
+    atomic_write(path, json.dumps(manifest, indent=2) + "\n")
 
 
 def _render_task(out: Path, task: Task, todo: Sequence[tuple[str, int]], settings: DataSettings,
@@ -144,10 +145,7 @@ def _render_task(out: Path, task: Task, todo: Sequence[tuple[str, int]], setting
             ep = rollout(env, ep_seed, act, [], frames=True)
             file = episode_file(out, task.name, source, i)
             file.parent.mkdir(parents=True, exist_ok=True)
-            tmp = file.with_name(f".{file.stem}.tmp.npz")
-            np.savez_compressed(tmp, frames=ep.obs["frame"], states=ep.obs["state"], actions=ep.actions,
-                                success=ep.obs["success"], episode_seed=np.int64(ep_seed))  # fmt: skip
-            os.replace(tmp, file)
+            atomic_write(file, partial(_save_episode, ep=ep, seed=ep_seed))
             frames += len(ep.actions) + 1
             if progress:
                 rate = frames / (time.perf_counter() - start)
@@ -212,7 +210,7 @@ def split_episodes(episodes: Sequence, val_fraction: float) -> tuple[list, list]
     return train, val
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def _save_episode(tmp: Path, ep, seed: int) -> None:
+    with open(tmp, "wb") as f:  # a file object: np.savez would add ".npz" to the temporary's name
+        np.savez_compressed(f, frames=ep.obs["frame"], states=ep.obs["state"], actions=ep.actions,
+                            success=ep.obs["success"], episode_seed=np.int64(seed))  # fmt: skip

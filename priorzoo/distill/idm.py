@@ -23,10 +23,11 @@ import torch.nn.functional as F
 
 from priorzoo.checkpoint import COMPONENT, load_prior_checkpoint
 from priorzoo.distill.data import SOURCES, EpisodeRecord, load_episodes, read_manifest, split_episodes
-from priorzoo.distill.nets import InverseDynamics, network_of
 from priorzoo.distill.pipeline import TrainSettings, chain, command, finite, ship
 from priorzoo.distill.training import FitResult, fit, predict, random_shift
 from priorzoo.errors import UsageError
+from priorzoo.nets import InverseDynamics, network_of
+from priorzoo.paths import SHIPPED_IN_CHECKOUT
 
 DIMS = ("x", "y", "z", "gripper")
 
@@ -34,7 +35,7 @@ DIMS = ("x", "y", "z", "gripper")
 @dataclass(frozen=True, kw_only=True)
 class IDMSettings(TrainSettings):
     data: Path
-    out: Path = Path("checkpoints/idm-cpu")
+    out: Path = SHIPPED_IN_CHECKOUT / "idm-cpu"
     sources: tuple[str, ...] = SOURCES
     epochs: int = 50  # Table 1
     lr: float = 1e-4  # Table 1

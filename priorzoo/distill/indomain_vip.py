@@ -32,18 +32,19 @@ import torch
 from scipy.stats import spearmanr
 
 from priorzoo.distill.data import MANIFEST, read_manifest, split_episodes
-from priorzoo.distill.nets import GoalEmbedding
 from priorzoo.distill.pipeline import PriorSettings, chain, command, finite, ship_measured
 from priorzoo.distill.training import fit, predict, random_shift
 from priorzoo.distill.videos import Video, load_videos, video_tasks
 from priorzoo.errors import UsageError
+from priorzoo.nets import GoalEmbedding
+from priorzoo.paths import SHIPPED_IN_CHECKOUT
 from priorzoo.priors.quality import VALUE_COLUMNS
 
 
 @dataclass(frozen=True, kw_only=True)
 class VIPSettings(PriorSettings):
     videos: Path
-    out: Path = Path("checkpoints/vip-indomain-cpu")
+    out: Path = SHIPPED_IN_CHECKOUT / "vip-indomain-cpu"
     embed_dim: int = 64
     gamma: float = 0.98  # VIP's
     epochs: int = 10

@@ -8,7 +8,7 @@
 - `quality_metrics`: those rows as the checkpoint's `metrics` (means over tasks) and
   `task_metrics` (per task), finite numbers only (a config refuses NaN);
 - `ship`: `save_prior_checkpoint`, then `sync_cards` when the folder is a shipped one (under
-  checkpoints/), so model_cards/<name>.md follows; `ship_measured` ships, measures the folder
+  priorzoo/shipped/), so model_cards/<name>.md follows; `ship_measured` ships, measures the folder
   through the registry (`build_prior("KIND=NAME@out")`, as a user would) and ships again.
 
 Training state lives apart from the shipped folder, in `--work` (default runs/distill/<name>):
@@ -28,9 +28,9 @@ from torch import nn
 
 from priorzoo.checkpoint import save_prior_checkpoint, sync_cards
 from priorzoo.checks import writable_dir, writable_file
-from priorzoo.distill.nets import check_size
 from priorzoo.distill.training import FitSettings
 from priorzoo.hub_cli import CARDS_DIR, CHECKPOINTS_ROOT
+from priorzoo.nets import check_size
 
 QUALITY_CACHE = "quality.csv"
 

@@ -22,18 +22,19 @@ import torch.nn.functional as F
 
 from priorzoo.distill.data import MANIFEST, read_manifest, split_episodes
 from priorzoo.distill.idm import action_errors, label_actions, load_idm
-from priorzoo.distill.nets import TaskConditioned
 from priorzoo.distill.pipeline import PriorSettings, chain, command, finite, ship_measured
 from priorzoo.distill.training import FrameBatches, fit, predict
 from priorzoo.distill.videos import Video, load_videos, video_tasks
+from priorzoo.nets import TaskConditioned
+from priorzoo.paths import SHIPPED_IN_CHECKOUT
 from priorzoo.priors.quality import POLICY_COLUMNS
 
 
 @dataclass(frozen=True, kw_only=True)
 class PolicySettings(PriorSettings):
     videos: Path
-    idm: Path = Path("checkpoints/idm-cpu")
-    out: Path = Path("checkpoints/distilled-cpu")
+    idm: Path = SHIPPED_IN_CHECKOUT / "idm-cpu"
+    out: Path = SHIPPED_IN_CHECKOUT / "distilled-cpu"
     epochs: int = 300  # Table 1
     lr: float = 5e-4  # Table 1
 

@@ -19,10 +19,12 @@ import torch
 import torch.nn.functional as F
 
 from priorzoo.distill.data import SOURCES, EpisodeRecord, load_episodes, read_manifest, split_episodes
-from priorzoo.distill.nets import TaskConditioned
 from priorzoo.distill.pipeline import PriorSettings, chain, command, finite, quality_metrics, quality_rows, ship
 from priorzoo.distill.training import FrameBatches, fit, predict
 from priorzoo.errors import UsageError
+from priorzoo.nets import TaskConditioned
+from priorzoo.paths import SHIPPED_IN_CHECKOUT
+
 THRESHOLDS = np.linspace(0.01, 0.99, 99)
 QUALITY_COLUMNS = ("fp_rate", "fn_rate", "expert_fp_rate", "expert_fn_rate", "random_fp_rate")  # of evaluate_prior
 
@@ -30,7 +32,7 @@ QUALITY_COLUMNS = ("fp_rate", "fn_rate", "expert_fp_rate", "expert_fn_rate", "ra
 @dataclass(frozen=True, kw_only=True)
 class SuccessSettings(PriorSettings):
     data: Path
-    out: Path = Path("checkpoints/success-classifier-cpu")
+    out: Path = SHIPPED_IN_CHECKOUT / "success-classifier-cpu"
     sources: tuple[str, ...] = SOURCES
     epochs: int = 20
     lr: float = 5e-4  # the policy's (same network); the paper gives none for this model

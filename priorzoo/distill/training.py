@@ -19,7 +19,6 @@ invocation after that many more steps (the state saved), for splitting a long tr
 from __future__ import annotations
 
 import math
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -32,6 +31,7 @@ import torch
 from torch import nn
 
 from priorzoo.errors import UsageError
+from priorzoo.files import atomic_write
 
 STATE_FILE = "train_state.pt"
 
@@ -140,12 +140,10 @@ def fit(
     work.mkdir(parents=True, exist_ok=True)
 
     def save() -> None:
-        tmp = state_file.with_name(f".{STATE_FILE}.tmp")
-        torch.save({"identity": identity, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                    "schedule": schedule.state_dict(), "steps": result.steps,
-                    "epoch_losses": result.epoch_losses, "wall_s": result.wall_s, "current": result.current},
-                   tmp)  # fmt: skip
-        os.replace(tmp, state_file)
+        state = {"identity": identity, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                 "schedule": schedule.state_dict(), "steps": result.steps, "epoch_losses": result.epoch_losses,
+                 "wall_s": result.wall_s, "current": result.current}  # fmt: skip
+        atomic_write(state_file, lambda tmp: torch.save(state, tmp))
 
     model.train()
     start = last_save = last_print = time.perf_counter()

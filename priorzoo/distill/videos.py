@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from priorzoo.distill.data import MANIFEST, load_episodes
-from priorzoo.distill.nets import IMAGE_SIZE
 from priorzoo.errors import UsageError
+from priorzoo.nets import IMAGE_SIZE
 from priorzoo.tasks import get_task
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")

@@ -8,7 +8,7 @@
   episode's goal image (GoalImageValue).
 
 PATH is a checkpoint folder (priorzoo.checkpoint) or `hf:ORG/NAME@REV`; weights load strictly.
-Without `@PATH` each loads the CPU-size checkpoint shipped in the repository's `checkpoints/`
+Without `@PATH` each loads the CPU-size checkpoint shipped in the repository's `priorzoo/shipped/`
 (model cards in `model_cards/`), so `policy=distilled` works offline on a fresh clone.
 The networks read one 84x84 RGB frame; the task one-hot of the first two follows the order of
 the checkpoint's `tasks`, and a task it was not trained for is refused.
@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from priorzoo.distill.nets import IMAGE_SIZE, network_of
 from priorzoo.errors import UsageError
+from priorzoo.nets import IMAGE_SIZE, network_of
 from priorzoo.priors.base import Obs, PolicyPrior, SuccessPrior
 from priorzoo.priors.registry import register_prior
 from priorzoo.priors.vip import GoalImageValue

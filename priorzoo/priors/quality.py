@@ -34,7 +34,6 @@ success Compared with the environment's per-step ground truth on every observati
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -46,6 +45,7 @@ import pandas as pd
 from scipy.stats import spearmanr
 
 from priorzoo.errors import UsageError
+from priorzoo.files import atomic_write
 from priorzoo.priors.base import Prior
 from priorzoo.priors.registry import build_prior, needs_of, validate
 from priorzoo.priors.spec import PriorSpec, parse_spec
@@ -175,9 +175,7 @@ def save_rows(path: str | Path, rows: Sequence[dict]) -> pd.DataFrame:
     kept = [r for r in old if tuple(str(r[k]) for k in KEY) not in new_keys]
     table = _frame(kept + list(rows))
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    table.to_csv(tmp, index=False)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: table.to_csv(tmp, index=False))
     return table
 
 
@@ -255,7 +253,7 @@ class EnvCache:
 
 # ---- rollouts ------------------------------------------------------------------------------
 def quality_seed(seed: int, index: int) -> int:
-    from priorzoo.train import episode_seed
+    from priorzoo.rundir import episode_seed
 
     return episode_seed(seed, QUALITY_SPLIT, index)
 

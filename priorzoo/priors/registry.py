@@ -1,16 +1,21 @@
 """The prior zoo's registry: `@register_prior` on a factory, `build_prior(spec, task, seed)`.
 
 A provider family lives in one small module; importing `priorzoo.priors` imports them all.
+Other installed distributions add providers through the entry-point group `priorzoo.priors`:
+each entry point names a module whose import registers its providers. Plugins load at the first
+registry lookup; one that fails to import is reported in one line and skipped.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from priorzoo.errors import UsageError, unknown
+from priorzoo.paths import SHIPPED_DIR
 from priorzoo.priors.base import KINDS, Prior
 from priorzoo.priors.spec import PriorSpec, parse_spec
 from priorzoo.tasks import Task
@@ -21,8 +26,7 @@ CHECKPOINTS_ENV = "PRIORZOO_CHECKPOINTS"
 
 
 def shipped_dir() -> Path:
-    default = Path(__file__).resolve().parents[2] / "checkpoints"
-    return Path(os.environ.get(CHECKPOINTS_ENV, default)).expanduser()
+    return Path(os.environ.get(CHECKPOINTS_ENV, SHIPPED_DIR)).expanduser()
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,7 @@ class Provider:
     # reads a source's header only and describes it in one line (UsageError: not a checkpoint
     # of this provider); default: a priorzoo checkpoint folder (config.json + model.safetensors)
     header: Callable[[Path], str] | None = None
+    distribution: str = "priorzoo"  # the installed distribution that registered it
 
     def requirements(self) -> str:
         parts = sorted(self.needs) + list(self.extra) + (["base's"] if self.wraps else [])
@@ -69,17 +74,25 @@ class Provider:
 
 
 _REGISTRY: dict[tuple[str, str], Provider] = {}
+PLUGIN_GROUP = "priorzoo.priors"
+_loading: list[str] = []  # the distribution whose plugin module is being imported, if any
+_plugins_loaded = False
 
 
 def register_prior(kind: str, name: str, description: str, **options) -> Callable:
     """Decorator: register `factory(task, seed, *params, source=..., base=...) -> Prior`."""
-    assert kind in KINDS, kind
+    if kind not in KINDS:
+        raise ValueError(f"register_prior: unknown kind '{kind}'; accepted: {', '.join(KINDS)}")
 
     def decorate(factory: Callable[..., Prior]) -> Callable[..., Prior]:
         key = (kind, name)
-        assert key not in _REGISTRY, f"prior {kind}={name} registered twice"
+        module = factory.__module__
+        dist = _loading[-1] if _loading else "priorzoo" if module.split(".")[0] == "priorzoo" else module
+        if key in _REGISTRY:
+            raise UsageError(f"prior {kind}={name} is registered twice: by '{_REGISTRY[key].distribution}' "
+                             f"and by '{dist}'")  # fmt: skip
         needs = options.pop("needs", getattr(factory, "needs", frozenset()))
-        _REGISTRY[key] = Provider(kind, name, factory, description, frozenset(needs), **options)
+        _REGISTRY[key] = Provider(kind, name, factory, description, frozenset(needs), distribution=dist, **options)
         return factory
 
     return decorate
@@ -191,3 +204,28 @@ def resolve_source(source: str) -> Path:
 
 def _load_families() -> None:
     import priorzoo.priors  # noqa: F401  (registers every family)
+
+    global _plugins_loaded
+    if not _plugins_loaded:
+        _plugins_loaded = True
+        load_plugins()
+
+
+def load_plugins() -> None:
+    """Import every module of the `priorzoo.priors` entry-point group. A plugin that fails to
+    import is skipped with one line on stderr; a name another distribution registered is an error."""
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=PLUGIN_GROUP):
+        dist = ep.dist.name if ep.dist is not None else ep.value
+        _loading.append(dist)
+        try:
+            ep.load()
+        except UsageError:  # a name clash: which prior a spec means would depend on import order
+            raise
+        except Exception as e:
+            first = str(e).splitlines()[0] if str(e) else ""
+            print(f"warning: prior plugin '{ep.name}' of '{dist}' failed to import ({type(e).__name__}: {first}); "
+                  "its priors are skipped", file=sys.stderr)  # fmt: skip
+        finally:
+            _loading.pop()

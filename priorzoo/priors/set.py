@@ -13,7 +13,7 @@ from priorzoo.priors.spec import PriorSpec, parse_spec
 from priorzoo.tasks import Task
 
 # What a run uses for a kind the user does not name: the paper's full FAC, with the priors
-# learned by this repository's pipelines (shipped in checkpoints/) and, as in the paper's main
+# learned by this repository's pipelines (shipped in priorzoo/shipped/) and, as in the paper's main
 # results, the environment's ground-truth success (`success=classifier` for the learned one).
 DEFAULT_SPECS = {"policy": "distilled", "value": "vip-indomain", "success": "env"}
 OUTPUT_KEYS = {"policy": "prior_action", "value": "prior_value", "success": "prior_success"}  # replay fields

@@ -9,7 +9,6 @@ fixed, documented scale whatever reward the oracle agent was trained with.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -18,45 +17,16 @@ import torch
 from priorzoo.errors import UsageError
 from priorzoo.priors.base import Obs, ValuePrior
 from priorzoo.priors.registry import Param, register_prior
+from priorzoo.rundir import REPLAY, load_agent, read_run
 from priorzoo.tasks import Task
 
 CALIBRATION_EPISODES = 100
-
-
-def read_run(run_dir: Path):
-    """(its TrainConfig, its checkpoint file) of a `priorzoo train` run directory, checked."""
-    from priorzoo.config import TrainConfig
-    from priorzoo.priors.vip import torch_file_format
-    from priorzoo.train import CHECKPOINT
-
-    cfg_path, ckpt_path = Path(run_dir) / "config.json", Path(run_dir) / CHECKPOINT
-    if not cfg_path.is_file() or not ckpt_path.is_file():
-        raise UsageError(f"'{run_dir}' is not a run directory of `priorzoo train` (no config.json/{CHECKPOINT})")
-    try:
-        cfg = TrainConfig.from_dict(json.loads(cfg_path.read_text()))
-    except (ValueError, TypeError, KeyError) as e:
-        raise UsageError(f"'{cfg_path}' is not the config of a `priorzoo train` run ({e})") from None
-    torch_file_format(ckpt_path)
-    return cfg, ckpt_path
 
 
 def peek_run(run_dir: Path) -> str:
     cfg, ckpt_path = read_run(run_dir)
     return (f"run directory of `priorzoo train`: {cfg.task}, --obs {cfg.obs}, --method {cfg.method}; "
             f"{ckpt_path.name} {ckpt_path.stat().st_size / 1e6:.1f} MB")  # fmt: skip
-
-
-def load_agent(run_dir: Path):
-    """The agent of a `priorzoo train` run directory, loaded strictly and safely."""
-    from priorzoo.agent.drqv2 import DrQV2Agent
-
-    cfg, ckpt_path = read_run(run_dir)
-    agent = DrQV2Agent(cfg.agent.__class__(**{**cfg.agent.__dict__, "device": "cpu"}), (39,))
-    try:
-        agent.load_state_dict(torch.load(ckpt_path, weights_only=True, map_location="cpu")["agent"])
-    except (RuntimeError, ValueError, KeyError) as e:
-        raise UsageError(f"checkpoint '{ckpt_path}' does not match its config: {str(e).splitlines()[0]}") from None
-    return cfg, agent
 
 
 @register_prior(
@@ -83,7 +53,7 @@ class OracleValue(ValuePrior):
         return self.agent.value(torch.as_tensor(states, dtype=torch.float32)).numpy()
 
     def calibrate(self, run_dir: Path) -> tuple[float, float]:
-        files = sorted((run_dir / "replay").glob("*[0-9].npz"))[-CALIBRATION_EPISODES:]
+        files = sorted((run_dir / REPLAY).glob("*[0-9].npz"))[-CALIBRATION_EPISODES:]
         if not files:
             raise UsageError(f"oracle value needs the replay episodes of '{run_dir}' (replay/ is empty)")
         states = np.concatenate([np.load(f)["state"] for f in files])

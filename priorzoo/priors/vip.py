@@ -41,6 +41,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from priorzoo.errors import UsageError
+from priorzoo.files import atomic_write, load_strict, torch_file_format
 from priorzoo.priors.base import Obs, ValuePrior
 from priorzoo.priors.policy import scripted_policy
 from priorzoo.priors.registry import register_prior
@@ -132,18 +133,6 @@ class VIPEncoder(nn.Module):
 
 
 # ---- loading ----------------------------------------------------------------------------------
-def torch_file_format(file: Path) -> str:
-    """'zip' or 'pickle' from a file's first bytes, else a UsageError: bytes that are neither would
-    otherwise reach the unpickler and come back as a confusing "unsupported global"."""
-    with open(file, "rb") as f:
-        head = f.read(4)
-    if head == b"PK\x03\x04":  # torch.save's zip archive
-        return "zip"
-    if head[:1] == b"\x80":  # a bare pickle (torch.save before torch 1.6)
-        return "pickle"
-    raise UsageError(f"checkpoint '{file}' is not a torch checkpoint (neither a torch.save zip nor a pickle)")
-
-
 def vip_file(path: Path) -> Path:
     """The official checkpoint file: `path` itself, or `model.pt` in a folder."""
     path = Path(path)
@@ -178,31 +167,6 @@ def read_torch_file(file: Path) -> object:
         raise UsageError(f"checkpoint '{file}' is not a readable torch file ({type(e).__name__}: {first})") from None
 
 
-def load_state_strict(module: nn.Module, state: Mapping[str, torch.Tensor], file: Path) -> None:
-    """Load `state` into `module` only if keys and shapes match exactly; else a UsageError naming `file`."""
-    expected = module.state_dict()
-    bad = [k for k, v in state.items() if not isinstance(v, torch.Tensor)]
-    if bad:
-        raise UsageError(f"checkpoint '{file}': entry {bad[0]} is not a tensor ({len(bad)} such entries)")
-
-    def show(keys: list[str]) -> str:
-        return ", ".join(keys[:3]) + (f" (+{len(keys) - 3} more)" if len(keys) > 3 else "")
-
-    missing, unexpected = sorted(expected.keys() - state.keys()), sorted(state.keys() - expected.keys())
-    if missing or unexpected:
-        parts = [f"missing {show(missing)}"] if missing else []
-        parts += [f"unexpected {show(unexpected)}"] if unexpected else []
-        raise UsageError(f"checkpoint '{file}' does not match {type(module).__name__}: {'; '.join(parts)}")
-    shapes = [k for k in expected if state[k].shape != expected[k].shape]
-    if shapes:
-        k = shapes[0]
-        raise UsageError(
-            f"checkpoint '{file}' does not match {type(module).__name__}: {k} has shape "
-            f"{tuple(state[k].shape)}, expected {tuple(expected[k].shape)} ({len(shapes)} tensors differ)"
-        )
-    module.load_state_dict(state)
-
-
 def load_vip_checkpoint(path: Path) -> VIPEncoder:
     """The official VIP checkpoint (`{'vip': DataParallel state_dict}`) as an eval-mode VIPEncoder."""
     file = vip_file(path)
@@ -214,7 +178,7 @@ def load_vip_checkpoint(path: Path) -> VIPEncoder:
     if not isinstance(state, Mapping):
         raise UsageError(f"checkpoint '{file}': its 'vip' entry is a {type(state).__name__}, not a state dict")
     encoder = VIPEncoder()
-    load_state_strict(encoder, {k.removeprefix("module."): v for k, v in state.items()}, file)
+    load_strict(encoder, {k.removeprefix("module."): v for k, v in state.items()}, f"checkpoint '{file}'")
     return encoder.eval()
 
 
@@ -259,9 +223,7 @@ def write_goal(file: Path, frame: np.ndarray) -> None:
     ok, png = cv2.imencode(".png", np.ascontiguousarray(frame.transpose(1, 2, 0)[..., ::-1]))
     assert ok, "PNG encoding failed"
     file.parent.mkdir(parents=True, exist_ok=True)
-    tmp = file.with_name(f".{file.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(png.tobytes())
-    os.replace(tmp, file)
+    atomic_write(file, png.tobytes())
 
 
 # ---- the prior --------------------------------------------------------------------------------

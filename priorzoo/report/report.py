@@ -31,6 +31,7 @@ import pandas as pd
 
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError
+from priorzoo.paths import SOURCE_ROOT
 from priorzoo.report.figures import plot_curves, save_figure, validate_prior_lines, variant_colors
 from priorzoo.report.stats import (
     CURVE_KEY,
@@ -52,7 +53,6 @@ from priorzoo.report.stats import (
 
 NOT_REACHED = "not reached"
 META_ORDER = ("command", "commit", "hardware", "date", "scale")
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 # --------------------------------------------------------------------------- loading
@@ -86,7 +86,7 @@ def load_results(path: Path | str) -> pd.DataFrame:
 
 def _git(*args: str) -> str | None:
     try:
-        r = subprocess.run(["git", *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=20)
+        r = subprocess.run(["git", *args], cwd=SOURCE_ROOT, capture_output=True, text=True, timeout=20)
     except (OSError, subprocess.SubprocessError):
         return None
     return r.stdout.strip() if r.returncode == 0 else None

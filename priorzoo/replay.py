@@ -12,12 +12,13 @@ as in DrQ-v2, transitions whose n steps would cross the episode end are not samp
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from priorzoo.files import atomic_write
 
 REWARDS = ("priors", "dense")
 
@@ -116,9 +117,11 @@ class Replay:
     def save_episode(self, folder: Path, index: int, episode: dict[str, np.ndarray]) -> None:
         folder.mkdir(parents=True, exist_ok=True)
         path = self.episode_path(folder, index)
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, **{k: episode[k] for k in self.fields})
-        os.replace(tmp, path)
+        def write(tmp: Path) -> None:
+            with open(tmp, "wb") as f:  # a file object: np.savez would add ".npz" to the temporary's name
+                np.savez(f, **{k: episode[k] for k in self.fields})
+
+        atomic_write(path, write)
 
     def load_episodes(self, folder: Path, count: int) -> None:
         """Refill from the first `count` saved episodes (the newest `capacity` of them)."""

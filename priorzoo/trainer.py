@@ -11,9 +11,7 @@ Ctrl-C finishes the current episode, checkpoints and exits; a second Ctrl-C exit
 
 from __future__ import annotations
 
-import csv
 import json
-import os
 import signal
 import sys
 import time
@@ -23,26 +21,23 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from priorzoo.agent.drqv2 import DrQV2Agent
-from priorzoo.agent.replay import Replay, stack_indices, transition_rewards
+from priorzoo.agent import Agent, make_agent
 from priorzoo.checks import writable_dir
 from priorzoo.config import TrainConfig
 from priorzoo.envs import ACTION_DIM, STATE_DIM, MetaWorldEnv, Step
 from priorzoo.errors import UsageError
+from priorzoo.files import atomic_write, write_csv
 from priorzoo.locks import DirLock
+from priorzoo.methods import get_method
 from priorzoo.priors import PriorSet, needs_of, parse_spec
 from priorzoo.priors.base import KINDS, OBS_KEYS
+from priorzoo.replay import Replay, stack_indices, transition_rewards
+from priorzoo.rundir import CHECKPOINT, CONFIG, EVAL_CSV, REPLAY, TRAIN_CSV, episode_seed, obs_shape
 from priorzoo.tasks import get_task
 
-CHECKPOINT = "checkpoint.pt"
 EVAL_FIELDS = ["frame", "step", "episode", "success_rate", "return", "wall_time"]
 TRAIN_FIELDS = ["frame", "episode", "success", "return", "reward", "critic_loss", "q", "prior_gap", "prior_acts",
                 "fps"]  # fmt: skip
-
-
-def episode_seed(run_seed: int, split: int, index: int) -> int:
-    """Independent, reproducible seed per (run, split, episode); split 0 = train, 1 = eval."""
-    return int(np.random.SeedSequence([run_seed, split, index]).generate_state(1)[0])
 
 
 @dataclass
@@ -74,8 +69,8 @@ class Trainer:
             raise
         torch.manual_seed(cfg.seed)
         pixels = cfg.obs == "pixels"
-        obs_shape = (3 * cfg.frame_stack, cfg.image_size, cfg.image_size) if pixels else (STATE_DIM,)
-        self.agent = DrQV2Agent(cfg.agent, obs_shape, ACTION_DIM)
+        # the method's agent, known here only through the `Agent` protocol (priorzoo.agent.base)
+        self.agent: Agent = make_agent(get_method(cfg.method).agent, cfg.agent, obs_shape(cfg), ACTION_DIM)
         self.replay = Replay(self.fields(), self.env.steps_per_episode, cfg.replay_capacity,
                              "frame" if pixels else "state", cfg.frame_stack, cfg.nstep,
                              cfg.discount, cfg.reward, cfg.seed)  # fmt: skip
@@ -199,7 +194,7 @@ class Trainer:
                     break
                 start, frame0 = time.perf_counter(), self.c.frame
                 ep, metrics = self.run_episode(episode_seed(self.cfg.seed, 0, self.c.episode), train=True)
-                self.replay.save_episode(self.out / "replay", self.c.episode, ep)
+                self.replay.save_episode(self.out / REPLAY, self.c.episode, ep)
                 self.replay.add(ep)
                 self.c.episode += 1
                 elapsed = time.perf_counter() - start
@@ -232,7 +227,7 @@ class Trainer:
 
     # ---- run directory, checkpoint, resume ----------------------------------------------
     def check_config(self) -> None:
-        cfg_path = self.out / "config.json"
+        cfg_path = self.out / CONFIG
         if cfg_path.exists():
             old = TrainConfig.from_dict(json.loads(cfg_path.read_text()))
             diff = old.differences(self.cfg)
@@ -252,12 +247,10 @@ class Trainer:
         }
         if torch.cuda.is_available():
             state["cuda_rng"] = torch.cuda.get_rng_state_all()
-        tmp = self.out / (CHECKPOINT + ".tmp")
-        torch.save(state, tmp)
-        os.replace(tmp, self.out / CHECKPOINT)
+        atomic_write(self.out / CHECKPOINT, lambda tmp: torch.save(state, tmp))
         self._ckpt_frame = self.c.frame
-        write_csv(self.out / "eval.csv", EVAL_FIELDS, self.c.eval_rows)
-        write_csv(self.out / "train.csv", TRAIN_FIELDS, self.c.train_rows)
+        write_csv(self.out / EVAL_CSV, EVAL_FIELDS, self.c.eval_rows)
+        write_csv(self.out / TRAIN_CSV, TRAIN_FIELDS, self.c.train_rows)
 
     def resume(self) -> None:
         path = self.out / CHECKPOINT
@@ -266,28 +259,13 @@ class Trainer:
         state = torch.load(path, weights_only=True, map_location="cpu")
         self.agent.load_state_dict(state["agent"])
         self.priors.load_state_dict(state["priors"])
-        self.replay.load_episodes(self.out / "replay", state["replay_episodes"])
+        self.replay.load_episodes(self.out / REPLAY, state["replay_episodes"])
         self.replay.rng.bit_generator.state = state["replay_rng"]
         torch.set_rng_state(state["torch_rng"])
         if "cuda_rng" in state and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(state["cuda_rng"])
         self.c = Counters(**state["counters"])
         self._ckpt_frame = self.c.frame
-
-
-def atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def write_csv(path: Path, fields: list[str], rows: list[dict]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, path)
 
 
 class Progress:
@@ -297,7 +275,8 @@ class Progress:
         self.total, self.name, self.bar, self.last = total, name, None, "-"
         self.start, self.done0 = time.perf_counter(), done
         if enabled and bar and sys.stderr.isatty():
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress as Bar, TextColumn, TimeRemainingColumn
+            from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
+            from rich.progress import Progress as Bar
 
             self.bar = Bar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                            TextColumn("{task.fields[fps]} frames/s  success {task.fields[success]}"),

@@ -1,0 +1,100 @@
+"""What the trainer asks of an agent, and the registry it finds agents in.
+
+The trainer knows an agent only through `Agent` below and `make_agent(name, ...)`; a new
+algorithm is one module with one `@register_agent` (and a method in `priorzoo.methods` that
+names it). This package imports nothing else of priorzoo, so an agent can be read, tested and
+reused alone.
+
+The batch `update` receives (`Batch`, sampled by `priorzoo.replay.Replay.sample`; every
+tensor on the CPU, first dimension B):
+
+    obs           (B, *obs_shape)  float32 state, or uint8 stacked frames (pixels)
+    action        (B, A)           the action taken at obs, in [-1, 1]
+    reward        (B, 1)           the n-step discounted sum of rewards after it
+    discount      (B, 1)           gamma ** n: the weight of the bootstrap at next_obs
+    next_obs      (B, *obs_shape)  the observation n agent steps later
+    prior_action  (B, A)           the policy prior's action M_pi(obs) (zeros without one)
+    succeeded     (B, 1)           1.0 where the success prior fired somewhere in that episode
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+Batch = dict[str, torch.Tensor]
+BATCH_KEYS = ("obs", "action", "reward", "discount", "next_obs", "prior_action", "succeeded")
+
+
+class Agent(Protocol):
+    """An actor-critic the trainer can drive, checkpoint and resume."""
+
+    # set by `act`: whether the action it just returned was the policy prior's (logged as prior_acts)
+    acted_on_prior: bool
+
+    @property
+    def acts_on_prior(self) -> bool:
+        """Whether training-time `act` reads `prior_action` (the trainer then asks the policy
+        prior at every step; otherwise once per finished episode, batched)."""
+
+    def act(self, obs: np.ndarray, step: int, eval_mode: bool, prior_action: np.ndarray | None = None) -> np.ndarray:
+        """One action in [-1, 1]^A for one observation; `step` counts agent steps (schedules)."""
+
+    def update(self, batch: Batch, step: int) -> dict[str, float]:
+        """One optimisation step. Returns metrics; the trainer logs `critic_loss`, `q` and
+        `prior_gap` (||a - M_pi(s)||^2) when present."""
+
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        """V(s) for a batch of observations, shape (B,): what `value=oracle@RUN` reads."""
+
+    def state_dict(self) -> dict:
+        """Everything to resume exactly (networks and optimisers): tensors and plain values only,
+        so the trainer's checkpoint loads with `torch.load(weights_only=True)`."""
+
+    def load_state_dict(self, state: dict) -> None:
+        """Strict: a state of another shape or with other parts raises ValueError or RuntimeError."""
+
+
+@dataclass(frozen=True)
+class AgentEntry:
+    name: str
+    build: Callable[[Any, tuple[int, ...], int], Agent]  # (config, obs_shape, action_dim) -> agent
+    config: type  # a dataclass with at least `obs` ("state" or "pixels") and `device`
+    state: dict[str, Any]  # config changes for `obs="state"`: what a CPU needs
+    settable: dict[str, tuple[float | None, float | None, bool]]  # `--set` key -> (low, high, low excluded)
+    observations: tuple[str, ...]  # the observation modes it supports
+
+
+AGENTS: dict[str, AgentEntry] = {}
+
+
+def register_agent(name: str, config: type, state: dict[str, Any] | None = None,
+                   settable: dict[str, tuple[float | None, float | None, bool]] | None = None,
+                   observations: tuple[str, ...] = ("state", "pixels")):  # fmt: skip
+    """Class decorator: `@register_agent("drqv2", config=AgentConfig)` makes the class buildable by
+    name. `settable` lists the config fields `--set` may change, with their accepted ranges."""
+    if not dataclasses.is_dataclass(config) or not {"obs", "device"} <= {f.name for f in dataclasses.fields(config)}:
+        raise TypeError(f"agent '{name}': its config must be a dataclass with fields 'obs' and 'device'")
+
+    def add(cls):
+        if name in AGENTS:
+            raise ValueError(f"agent '{name}' is registered twice ({AGENTS[name].build.__module__}, {cls.__module__})")
+        AGENTS[name] = AgentEntry(name, cls, config, dict(state or {}), dict(settable or {}), tuple(observations))
+        return cls
+
+    return add
+
+
+def agent_entry(name: str) -> AgentEntry:
+    if name not in AGENTS:
+        raise KeyError(f"unknown agent '{name}'; registered: {', '.join(sorted(AGENTS))}")
+    return AGENTS[name]
+
+
+def make_agent(name: str, cfg: Any, obs_shape: tuple[int, ...], action_dim: int) -> Agent:
+    return agent_entry(name).build(cfg, obs_shape, action_dim)

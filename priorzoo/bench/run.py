@@ -1,0 +1,55 @@
+"""One bench, start to end: expand a suite, run what is unfinished, refresh the results table,
+the prior lines and the report. `priorzoo bench` and `priorzoo.run_suite` both call `run_bench`."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from priorzoo.bench.executors import EXECUTORS, execute
+from priorzoo.bench.store import prior_lines, write_bench_report, write_results
+from priorzoo.bench.suite import DEFAULT_SUITE, expand, load_suite
+from priorzoo.checks import writable_dir
+from priorzoo.errors import UsageError, unknown
+from priorzoo.locks import DirLock
+
+
+def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[str, ...] = (),
+              tasks: tuple[str, ...] | None = None, variants: tuple[str, ...] | None = None,
+              seeds: int | None = None, frames: int | None = None, obs: str | None = None,
+              scale: str | None = None, workers: int = 2, executor: str = "local", address: str | None = None,
+              dry_run: bool = False, log: Callable[[str], None] = print) -> Path | None:  # fmt: skip
+    """Run (or resume) a suite into `out`; returns its results.csv (None for a dry run). Raises
+    UsageError when runs failed, after everything else is written."""
+    import torch
+
+    if executor not in EXECUTORS:  # before --out is created
+        raise unknown("executor", executor, EXECUTORS)
+    s = load_suite(suite or DEFAULT_SUITE)
+    scale = scale or ("paper" if torch.cuda.is_available() else "cpu")
+    runs = expand(s, scale, tuple(priors), tasks, seeds, frames, obs, variants)
+    out = Path(out) if out is not None else Path("runs") / "bench" / f"{s.name}-{scale}"
+    hw = f"GPU {torch.cuda.get_device_name()}" if torch.cuda.is_available() else f"{os.cpu_count()} CPU cores, no GPU"
+    log(f"suite {s.name} ({s.description}); scale {scale} ({hw}); {len(runs)} runs -> {out}")
+    if dry_run:
+        for r in runs:
+            log(f"  {r.label:<60} {r.config.obs} {r.config.frames} frames  {' '.join(r.config.priors.values())}")
+        return None
+    writable_dir(out, "bench directory")
+    with DirLock(out, "bench"):
+        failed = execute(runs, out, workers, executor, address, log=log)
+        results = write_results(out, runs)
+        log(f"results: {results}")
+        for task in sorted({r.task for r in runs}):  # the suite's lines and every policy prior used
+            used = (r.config.priors["policy"] for r in runs if r.task == task)
+            prior_lines(out, tuple(dict.fromkeys((*s.lines, *(p for p in used if p != "policy=none")))), [task])
+        try:
+            log(f"report: {write_bench_report(out, {'scale': scale})}")
+        except UsageError as e:  # e.g. every run failed: say so below, not 'no rows'
+            if not failed:
+                raise
+            log(f"report: not written ({e})")
+    if failed:
+        raise UsageError(f"{failed} run(s) failed; see the messages above and re-run to retry them")
+    return results
