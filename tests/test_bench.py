@@ -255,6 +255,7 @@ def test_suite_mistakes(tmp_path):
         "typo in train": (suite_toml(train="num_seed_frame = 250\n"), "did you mean 'num_seed_frames'"),
         "frames in train": (suite_toml(train="frames = 250\n"), "train setting"),
         "variant twice": (suite_toml(variants={"FAC": "", "fac": 'priors = ["policy=none"]\n'}), "'FAC' and 'fac'"),
+        "comma in a variant": (suite_toml(variants={"FAC, mine": ""}), "'FAC, mine' has a comma"),
         "bad toml": ("name = [", "not valid TOML"),
         "unknown scale": (suite_toml().replace("[scales.paper", "[scales.gpu"), "'gpu'"),
         "bad key": (suite_toml(variants={"FAC": 'prior = ["policy=none"]\n'}), "malformed"),

@@ -154,6 +154,8 @@ def load_suite(name_or_path: str) -> Suite:
                 raise unknown(f"train setting in suite '{suite.name}' (variant '{v.name}')", key, TRAIN_SETTINGS)
     seen: dict[str, str] = {}  # variant slug -> name: each variant needs a directory of its own
     for v in suite.variants:
+        if "," in v.name:  # `--variants a,b` could never name it
+            raise UsageError(f"suite '{suite.name}': variant name '{v.name}' has a comma (--variants splits on them)")
         if variant_slug(v.name) in seen:
             raise UsageError(f"suite '{suite.name}' has two variants named alike: '{seen[variant_slug(v.name)]}' "
                              f"and '{v.name}' (their run directories would collide)")  # fmt: skip
