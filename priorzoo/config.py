@@ -14,6 +14,7 @@ from priorzoo.checks import check_range, check_seed
 from priorzoo.errors import UsageError, unknown
 from priorzoo.methods import get_method, preset_of
 from priorzoo.priors.set import resolve_specs
+from priorzoo.priors.spec import PriorSpec, parse_spec
 from priorzoo.replay import RewardConfig
 
 OBS_MODES = ("state", "pixels")
@@ -47,6 +48,11 @@ class TrainConfig:
 
     # fields that may change when a run is resumed (extend it, or watch it differently)
     RESUMABLE = ("frames", "eval_every_frames", "checkpoint_every_frames")
+
+    @property
+    def specs(self) -> dict[str, PriorSpec]:
+        """kind -> the parsed spec of each prior (`priors` holds their normal text form)."""
+        return {kind: parse_spec(text) for kind, text in self.priors.items()}
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -29,7 +29,7 @@ from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write, write_csv
 from priorzoo.locks import DirLock
 from priorzoo.methods import get_method
-from priorzoo.priors import PriorSet, needs_of, parse_spec
+from priorzoo.priors import PriorSet, needs_of
 from priorzoo.priors.base import KINDS, OBS_KEYS
 from priorzoo.replay import Replay, stack_indices, transition_rewards
 from priorzoo.rundir import CHECKPOINT, CONFIG, EVAL_CSV, REPLAY, TRAIN_CSV, episode_seed, obs_shape
@@ -57,7 +57,7 @@ class Trainer:
         self.cfg, self.out, self.show_progress, self.bar = cfg, Path(out), progress, bar
         self.label = label or self.out.name
         self.task = get_task(cfg.task)
-        specs = {k: parse_spec(v) for k, v in cfg.priors.items()}
+        specs = cfg.specs
         self.needs = PriorSet.needs(specs)
         writable_dir(self.out, "run directory")  # a bad --out fails here, before any env, renderer or prior exists
         self.env = MetaWorldEnv(self.task, cfg.seed, render=self.renders, action_repeat=cfg.action_repeat,
@@ -173,7 +173,7 @@ class Trainer:
             with DirLock(self.out, "training run"):
                 self.check_config()
                 if self.renders and self.cfg.obs == "state" and self.show_progress:  # after any usage error
-                    readers = [s for s in self.cfg.priors.values() if "frame" in needs_of(parse_spec(s))]
+                    readers = [str(s) for s in self.cfg.specs.values() if "frame" in needs_of(s)]
                     print(f"note: rendering {self.cfg.image_size}x{self.cfg.image_size} frames for "
                           f"{', '.join(readers)} (the agent itself sees the state)", file=sys.stderr)
                 self.resume()

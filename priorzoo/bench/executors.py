@@ -21,11 +21,8 @@ EXECUTORS = ("local", "ray")
 
 def checkpoint_sources(run: RunSpec) -> dict[str, str]:
     """kind -> the `@SOURCE` text of each checkpoint-backed prior of a run (a base's included)."""
-    from priorzoo.priors.spec import parse_spec
-
     sources = {}
-    for kind, text in run.config.priors.items():
-        spec = parse_spec(text)
+    for kind, spec in run.config.specs.items():
         while spec.source is None and spec.base is not None:
             spec = spec.base
         if spec.source is not None:
