@@ -20,6 +20,18 @@ app.add_typer(priors_app, name="priors")
 PriorOpt = Annotated[Optional[list[str]], typer.Option("--prior", "-p", help="KIND=SPEC, repeatable (see README)")]
 
 
+def _loggers(value: Optional[list[str]]) -> list[str]:
+    from priorzoo.tracking.loggers import check_loggers
+
+    return list(check_loggers(value or ()))
+
+
+LoggerOpt = Annotated[Optional[list[str]], typer.Option(
+    "--logger", callback=_loggers, help="csv (always written), tensorboard (RUN/tb/) or wandb (RUN/wandb/; "
+    "WANDB_MODE=offline works with no network); repeatable; tensorboard and wandb need their extras")]  # fmt: skip
+VIDEO_HELP = "film the first episode of every N-th evaluation, and of the last, as RUN/videos/frame_<F>.mp4; 0: none"
+
+
 @app.command()
 def tasks(all: Annotated[bool, typer.Option("--all", help="every Meta-World MT1 task, not just the paper's")] = False) -> None:
     """List the task suite: name, Meta-World id, horizon (frames), camera."""
@@ -48,25 +60,31 @@ def train(
     device: Annotated[str, typer.Option(help="auto, cpu, cuda, cuda:1, ...")] = "auto",
     threads: Annotated[int, typer.Option(help="torch threads (0: torch's default)", callback=NON_NEGATIVE)] = 0,
     set_: Annotated[Optional[list[str]], typer.Option("--set", help="KEY=VALUE for other hyperparameters, e.g. lr=3e-4 (repeatable)")] = None,
+    logger: LoggerOpt = None,
+    video_every: Annotated[int, typer.Option(metavar="N", help=VIDEO_HELP, callback=NON_NEGATIVE)] = 1,
 ) -> None:
     """Train FAC or a baseline on one task; resumes if --out holds a run with the same config."""
     import torch
 
     from priorzoo.config import make_config, parse_settings
     from priorzoo.tasks import get_task
+    from priorzoo.tracking.loggers import Tracking
     from priorzoo.train import train as run
 
     get_task(task)
     settings = parse_settings(set_ or [])
     cfg = make_config(task, obs=obs, method=method, priors=tuple(prior or ()), alpha=alpha, beta=beta, preset=preset,
                       frames=frames, seed=seed, eval_every_frames=eval_every, checkpoint_every_frames=eval_every,
-                      eval_episodes=eval_episodes, layout=layout, bf16=bf16, device=device, **settings)  # fmt: skip
+                      eval_episodes=eval_episodes, layout=layout, bf16=bf16, device=device, video_every=video_every,
+                      **settings)  # fmt: skip
     if threads:
         torch.set_num_threads(threads)
     out = out or Path("runs") / f"{task}-{method}-{obs}-s{seed}"
-    rows = run(cfg, out)
+    rows = run(cfg, out, tracking=Tracking(tuple(logger or ())))
     last = rows[-1]
     print(f"done: {out}  frame {last['frame']}  success {last['success_rate']:.0%}  (eval.csv has {len(rows)} evaluations)")
+    if "tensorboard" in (logger or ()):
+        print(f"curves: tensorboard --logdir {out}")
 
 
 @priors_app.command("list")

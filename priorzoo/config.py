@@ -59,10 +59,13 @@ class TrainConfig:
     eval_every_frames: int = 10_000
     eval_episodes: int = 20
     checkpoint_every_frames: int = 10_000
+    # the first episode of every N-th evaluation (and of the last) as videos/frame_<F>.mp4; 0: none
+    video_every: int = 1
     agent: AgentConfig = field(default_factory=AgentConfig)
 
-    # fields that may change when a run is resumed (extend it, or watch it differently)
-    RESUMABLE = ("frames", "eval_every_frames", "checkpoint_every_frames")
+    # fields that may change when a run is resumed (extend it, or watch it differently); a
+    # bench's run_id leaves them out, so changing one never moves a run to another directory
+    RESUMABLE = ("frames", "eval_every_frames", "checkpoint_every_frames", "video_every")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -166,5 +169,7 @@ def make_config(task: str, obs: str = "pixels", method: str = "fac", priors: tup
             check_range(f"--{name.replace('_', '-')}", overrides[name], 1)
     if "seed" in overrides:
         check_seed("--seed", overrides["seed"])
+    if "video_every" in overrides:
+        check_range("--video-every", overrides["video_every"], 0)
     return TrainConfig(task=task, obs=obs, method=method, agent=agent, reward=reward,
                        priors={k: str(s) for k, s in specs.items()}, **overrides)  # fmt: skip

@@ -33,6 +33,8 @@ from priorzoo.locks import DirLock
 from priorzoo.priors import PriorSet, needs_of, parse_spec
 from priorzoo.priors.base import KINDS, OBS_KEYS
 from priorzoo.tasks import get_task
+from priorzoo.tracking.loggers import Tracker, Tracking
+from priorzoo.tracking.video import write_mp4
 
 CHECKPOINT = "checkpoint.pt"
 EVAL_FIELDS = ["frame", "step", "episode", "success_rate", "return", "wall_time"]
@@ -54,18 +56,21 @@ class Counters:
     wall_time: float = 0.0  # seconds of training, summed over resumes
     eval_rows: list[dict] = field(default_factory=list)
     train_rows: list[dict] = field(default_factory=list)
+    logged: dict[str, list[int]] = field(default_factory=dict)  # logger -> [eval rows, train rows] sent to it
 
 
 class Trainer:
     def __init__(self, cfg: TrainConfig, out: Path, progress: bool = True, bar: bool = True,
-                 label: str | None = None) -> None:  # fmt: skip
+                 label: str | None = None, tracking: Tracking | None = None) -> None:  # fmt: skip
         self.cfg, self.out, self.show_progress, self.bar = cfg, Path(out), progress, bar
+        self.tracking, self.tracker = tracking or Tracking(), Tracker({}, {})
         self.label = label or self.out.name
         self.task = get_task(cfg.task)
         specs = {k: parse_spec(v) for k, v in cfg.priors.items()}
         self.needs = PriorSet.needs(specs)
         writable_dir(self.out, "run directory")  # a bad --out fails here, before any env, renderer or prior exists
-        self.env = MetaWorldEnv(self.task, cfg.seed, render=self.renders, action_repeat=cfg.action_repeat,
+        self.env = MetaWorldEnv(self.task, cfg.seed, render=self.renders or cfg.video_every > 0,
+                                action_repeat=cfg.action_repeat,
                                 image_size=cfg.image_size, layout=cfg.layout)  # fmt: skip
         try:
             self.priors = PriorSet.build(specs, self.task, cfg.seed)
@@ -105,15 +110,16 @@ class Trainer:
         return np.concatenate([frames[i] for i in idx], axis=0)
 
     # ---- one episode -----------------------------------------------------------------------
-    def run_episode(self, seed: int, train: bool) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    def run_episode(self, seed: int, train: bool,
+                    video: bool = False) -> tuple[dict[str, np.ndarray], dict[str, float]]:  # fmt: skip
         if train:
             self.priors.begin_episode(self.env, seed)
         # the agent acts on the policy prior (an extension): ask it at every step, and store
         # exactly what it answered; otherwise it runs once, batched, on the finished episode
         per_step = train and self.agent.acts_on_prior and self.priors.policy is not None
-        # frames are for the priors (training only) and a pixel agent: a state agent's
-        # evaluation episodes render nothing
-        render = train or self.cfg.obs == "pixels"
+        # frames are for the priors (training only), a pixel agent and a video: a state agent's
+        # other evaluation episodes render nothing
+        render = self.renders if train else (self.cfg.obs == "pixels" or video)
         s = self.env.reset(seed, render=render)
         rows: list[dict] = []
         frames: list[np.ndarray] = []
@@ -148,6 +154,8 @@ class Trainer:
         episode = {k: np.stack([np.asarray(r.get(k, 0.0), dtype) for r in rows])
                    for k, (_, dtype) in self.fields().items()}  # fmt: skip
         episode["action"] = np.stack([r["action"] for r in rows]).astype(np.float32)
+        if video:
+            episode["frame"] = np.stack(frames)
         if train:
             # Replay only samples finished episodes, so the priors nothing acted on see the whole
             # episode in one batch: one network call instead of one per step.
@@ -162,7 +170,10 @@ class Trainer:
     def evaluate(self) -> dict:
         successes, returns = [], []
         for i in range(self.cfg.eval_episodes):
-            ep, _ = self.run_episode(episode_seed(self.cfg.seed, 1, i), train=False)
+            film = i == 0 and self.video_due()  # rendering consumes no RNG: results are the same either way
+            ep, _ = self.run_episode(episode_seed(self.cfg.seed, 1, i), train=False, video=film)
+            if film:
+                write_mp4(self.out / "videos" / f"frame_{self.c.frame}.mp4", ep["frame"], ep["success"])
             successes.append(float(ep["success"].max()))
             returns.append(float(ep["env_reward"].sum()))
         self.c.evals += 1
@@ -171,6 +182,11 @@ class Trainer:
                "wall_time": round(self.c.wall_time, 2)}  # fmt: skip
         self.c.eval_rows.append(row)
         return row
+
+    def video_due(self) -> bool:
+        """The first episode of every `video_every`-th evaluation, and of the last, is filmed."""
+        every = self.cfg.video_every
+        return every > 0 and (self.c.evals % every == 0 or self.c.frame >= self.cfg.frames)
 
     # ---- the loop --------------------------------------------------------------------------
     def train(self) -> list[dict]:
@@ -182,7 +198,8 @@ class Trainer:
                     print(f"note: rendering {self.cfg.image_size}x{self.cfg.image_size} frames for "
                           f"{', '.join(readers)} (the agent itself sees the state)", file=sys.stderr)
                 self.resume()
-                return self._train()
+                with Tracker.open(self.tracking, self.out, self.cfg.to_dict(), self.c) as self.tracker:
+                    return self._train()
         finally:  # free the GL context now: at interpreter exit its teardown prints EGL errors
             self.env.close()
 
@@ -242,6 +259,7 @@ class Trainer:
         atomic_write(cfg_path, self.cfg.dumps())
 
     def checkpoint(self) -> None:
+        self.tracker.send(self.c.eval_rows, self.c.train_rows)  # before the checkpoint that records it as sent
         state = {
             "agent": self.agent.state_dict(),
             "priors": self.priors.state_dict(),
@@ -325,6 +343,7 @@ class Progress:
 
 
 def train(cfg: TrainConfig, out: Path, progress: bool = True, bar: bool = True,
-          label: str | None = None) -> list[dict]:  # fmt: skip
-    """Train (or resume) the run in `out`; returns its evaluation rows."""
-    return Trainer(cfg, out, progress, bar, label).train()
+          label: str | None = None, tracking: Tracking | None = None) -> list[dict]:  # fmt: skip
+    """Train (or resume) the run in `out`; returns its evaluation rows. `tracking`: loggers
+    beyond the CSVs (priorzoo.tracking.loggers)."""
+    return Trainer(cfg, out, progress, bar, label, tracking).train()

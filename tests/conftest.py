@@ -18,9 +18,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent
 
-# The tiny state config of the brief; `make_config` routes hidden_dim to AgentConfig.
+# The tiny state config of the brief; `make_config` routes hidden_dim to AgentConfig. No videos:
+# filming would give every in-process trainer a GL context next to the session's `render_env`
+# (the CLI tests, each in a process of its own, film with the default).
 TINY = dict(frames=1500, num_seed_frames=500, eval_every_frames=500, checkpoint_every_frames=500,
-            eval_episodes=2, batch_size=32, hidden_dim=32, replay_capacity=100_000)
+            eval_episodes=2, batch_size=32, hidden_dim=32, replay_capacity=100_000, video_every=0)
 
 
 @pytest.fixture(autouse=True, scope="session")
