@@ -161,8 +161,12 @@ def bench(
     address: Annotated[Optional[str], typer.Option(help="Ray cluster address (default: a local Ray)")] = None,
     out: Annotated[Optional[Path], typer.Option(help="results directory (re-running resumes it)")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="list the runs and exit")] = False,
+    logger: LoggerOpt = None,
+    video_every: Annotated[Optional[int], typer.Option(metavar="N", help=VIDEO_HELP + " (default: the suite's, else 1)",
+                                                       callback=NON_NEGATIVE)] = None,
 ) -> None:
-    """Run a suite of FAC variants over tasks x seeds; keep every result; render the report."""
+    """Run a suite of FAC variants over tasks x seeds; keep every result; render the report.
+    On a terminal a live table shows each task x variant; otherwise one line per evaluation."""
     import torch
 
     from priorzoo.bench.executors import EXECUTORS, execute
@@ -178,7 +182,7 @@ def bench(
     scale = scale or ("paper" if torch.cuda.is_available() else "cpu")
     task_list = tuple(t.strip() for t in tasks.split(",")) if tasks else None
     variant_list = tuple(v.strip() for v in variants.split(",")) if variants else None
-    runs = expand(s, scale, tuple(prior or ()), task_list, seeds, frames, obs, variant_list)
+    runs = expand(s, scale, tuple(prior or ()), task_list, seeds, frames, obs, variant_list, video_every)
     out = out or Path("runs") / "bench" / f"{s.name}-{scale}"
     hw = f"GPU {torch.cuda.get_device_name()}" if torch.cuda.is_available() else f"{os.cpu_count()} CPU cores, no GPU"
     print(f"suite {s.name} ({s.description}); scale {scale} ({hw}); {len(runs)} runs -> {out}")
@@ -188,7 +192,7 @@ def bench(
         return
     writable_dir(out, "bench directory")
     with DirLock(out, "bench"):
-        failed = execute(runs, out, workers, executor, address)
+        failed = execute(runs, out, workers, executor, address, loggers=tuple(logger or ()), live=sys.stdout.isatty())
         results = write_results(out, runs)
         print(f"results: {results}")
         for task in sorted({r.task for r in runs}):  # the suite's lines and every policy prior used
@@ -200,6 +204,10 @@ def bench(
             if not failed:
                 raise
             print(f"report: not written ({e})")
+    if "tensorboard" in (logger or ()):
+        print(f"curves: tensorboard --logdir {out}")
+    if "wandb" in (logger or ()) and os.environ.get("WANDB_MODE") == "offline":
+        print(f"W&B: upload the offline runs with `wandb sync {out}/runs/*/*/*/*/wandb/offline-run-*`")
     if failed:
         raise UsageError(f"{failed} run(s) failed; see the messages above and re-run to retry them")
 

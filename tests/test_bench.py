@@ -15,11 +15,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from conftest import ROOT, popen_cli, run_cli, subprocess_env
-from priorzoo.bench.executors import execute, ray_runtime_env
+from priorzoo.bench.executors import execute, ray_runtime_env, run_tracking
+from priorzoo.bench.monitor import BenchMonitor
 from priorzoo.bench.store import RESULT_COLUMNS, collect, is_finished, write_bench_report, write_results
 from priorzoo.bench.suite import SCALES, available_suites, expand, load_suite
 from priorzoo.config import PRESETS
@@ -79,11 +81,14 @@ def comparable(df: pd.DataFrame) -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def reference(suites, tmp_path_factory) -> Path:
-    """An uninterrupted bench of the tiny suite (3 runs, 2 workers), through the real CLI."""
+    """An uninterrupted bench of the tiny suite (3 runs, 2 workers), through the real CLI, with
+    TensorBoard logging and videos (the default); its stdout (a pipe: not a terminal) is kept
+    beside it in stdout.txt."""
     out = tmp_path_factory.mktemp("ref") / "bench"
-    res = run_cli(*bench_args(suites["tiny"], out), timeout=300)
+    res = run_cli(*bench_args(suites["tiny"], out, "--logger", "tensorboard"), timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "3 runs, 0 already finished, 3 to run" in res.stdout, res.stdout
+    (out.parent / "stdout.txt").write_text(res.stdout)
     return out
 
 
@@ -309,6 +314,108 @@ def test_collect_builds_the_tidy_table(suites, reference):
         assert set(rows.sources) == {"{}"}  # no checkpoint-backed prior
         assert d.name == f"seed1-{r.run_id}"
     assert (reference / "report" / "README.md").is_file()
+
+
+def test_plain_output_when_not_a_terminal(suites, reference):
+    """Piped stdout (CI logs): whole lines only, no terminal control codes; one line per
+    evaluation of every run, in the order they happened, and one as each run finishes."""
+    text = (reference.parent / "stdout.txt").read_text()
+    assert "\x1b" not in text and "\r" not in text
+    lines = text.splitlines()
+    for r in expand(load_suite(str(suites["tiny"])), "cpu"):
+        evals = [line for line in lines if line.startswith(f"[{r.label}] frame ")]
+        assert [int(re.search(r"frame (\d+)/", line).group(1)) for line in evals] == EVAL_FRAMES, lines
+        assert all(re.fullmatch(rf"\[{re.escape(r.label)}\] frame \d+/{FRAMES}  success \d+%  return -?[\d.]+", line)
+                   for line in evals), evals  # fmt: skip
+        done = [i for i, line in enumerate(lines) if re.match(rf"\[\d/3\] {re.escape(r.label)}: success", line)]
+        assert len(done) == 1 and done[0] > lines.index(evals[-1]), lines
+    assert f"curves: tensorboard --logdir {reference}" in lines
+
+
+def test_every_run_directory_holds_a_video_per_evaluation(suites, reference, render_env):
+    from priorzoo.tracking.video import SCALE, read_video
+    from priorzoo.train import episode_seed
+
+    for r in expand(load_suite(str(suites["tiny"])), "cpu"):
+        videos = r.directory(reference) / "videos"
+        assert sorted(p.name for p in videos.iterdir()) == sorted(f"frame_{f}.mp4" for f in EVAL_FRAMES)
+    frames = read_video(videos / f"frame_{FRAMES}.mp4")
+    assert frames.shape == (64, 84 * SCALE, 84 * SCALE, 3)  # drawer-close: 63 agent steps + the reset frame
+    want = render_env.reset(episode_seed(1, 1, 0)).frame.transpose(1, 2, 0).astype(float)  # eval episode 0
+    got = frames[0, ::SCALE, ::SCALE].astype(float)
+    err, flipped = np.abs(got[:78] - want[:78]).mean(), np.abs(got[:78] - want[::-1][:78]).mean()
+    assert err < 6 and flipped > 4 * err, (err, flipped)  # the same picture, upright
+
+
+def test_report_shows_stills_linking_the_videos(suites, reference):
+    report = reference / "report"
+    readme = (report / "README.md").read_text()
+    assert "## Evaluation videos" in readme
+    for r in expand(load_suite(str(suites["tiny"])), "cpu"):
+        for frame in (0, FRAMES):  # the first and the last evaluation
+            m = re.search(rf"\[!\[[^]]*\]\((stills/[^)]*frame{frame}\.png)\)\]\(([^)]*)\)", readme.split(r.variant + " (seed 1)")[1])
+            assert m, (r.variant, frame)
+            png, link = report / m.group(1), (report / m.group(2)).resolve()
+            assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size < 100_000
+            assert link == (r.directory(reference) / "videos" / f"frame_{frame}.mp4").resolve()
+
+
+def test_tensorboard_shows_the_bench_runs_side_by_side(suites, reference):
+    """`tensorboard --logdir OUT`: one event folder per run, named by its suite/task/variant/seed path."""
+    from tensorboard.backend.event_processing import plugin_event_multiplexer
+
+    mux = plugin_event_multiplexer.EventMultiplexer()
+    mux.AddRunsFromDirectory(str(reference))
+    mux.Reload()
+    runs = expand(load_suite(str(suites["tiny"])), "cpu")
+    assert sorted(mux.Runs()) == sorted(str(r.directory(reference).relative_to(reference) / "tb") for r in runs)
+    for r in runs:
+        name = str(r.directory(reference).relative_to(reference) / "tb")
+        points = [(e.step, e.tensor_proto.float_val[0]) for e in mux.Tensors(name, "eval/success_rate")]
+        ev = pd.read_csv(r.directory(reference) / "eval.csv")
+        assert points == [(f, pytest.approx(s)) for f, s in zip(ev.frame, ev.success_rate)], name
+
+
+def test_wandb_groups_seeds_of_a_task_and_variant(suites):
+    a, b = (expand(load_suite(str(suites["tiny"])), "cpu", seeds=2)[i] for i in (0, 3))  # FAC, seeds 1 and 2
+    ta, tb = run_tracking(a, ("wandb",)), run_tracking(b, ("wandb",))
+    assert ta.group == tb.group == "tiny/drawer-close/FAC" and ta.job_type == "FAC"
+    assert (ta.name, tb.name) == (a.label, b.label) and ta.tags == ("tiny", "drawer-close", "FAC", "seed1")
+    assert ta.loggers == ("wandb",) and ta.quiet
+
+
+def test_monitor_table_and_lines(suites, tmp_path):
+    """The monitor reads progress from run directories: queued until a directory changes, frames
+    from the episode files, success from eval.csv; its table has one row per task and variant."""
+    from rich.console import Console
+
+    runs = expand(load_suite(str(suites["tiny"])), "cpu", seeds=2)
+    now = [100.0]
+    lines = []
+    monitor = BenchMonitor(runs, tmp_path, live=False, log=lines.append, clock=lambda: now[0])
+    a = runs[0].directory(tmp_path)
+    (a / "replay").mkdir(parents=True)
+    (a / "eval.csv").write_text("frame,step,episode,success_rate,return,wall_time\n0,0,0,0.0,1.5,0.0\n")
+    monitor.poll()
+    for i in range(4):  # four episodes of 125 frames, 10 s later
+        (a / "replay" / f"{i:07d}.npz").write_bytes(b"")
+    with open(a / "eval.csv", "a") as f:
+        f.write("500,252,4,0.5,20.0,3.0\n")
+    now[0] += 10
+    monitor.poll()
+    assert lines == [f"[{runs[0].label}] frame 0/{FRAMES}  success 0%  return 1.5",
+                     f"[{runs[0].label}] frame 500/{FRAMES}  success 50%  return 20.0"]  # fmt: skip
+    rows = {(r["task"], r["variant"]): r for r in monitor.rows()}
+    fac = rows[("drawer-close", "FAC")]
+    assert (fac["done"], fac["running"], fac["queued"], fac["success"]) == (0, 1, 1, 0.5)
+    assert fac["fps"] == pytest.approx(50.0) and fac["eta"] is None  # 500 frames in 10 s; a seed still queued
+    assert rows[("drawer-close", "DrQ-v2 (dense)")]["queued"] == 2
+    assert monitor.eta() == pytest.approx((6 * FRAMES - 500) / 50.0)
+    monitor.finished(runs[0], ok=True)
+    console = Console(record=True, width=120)
+    console.print(monitor.table())
+    text = console.export_text()
+    assert "1/6 runs done, 0 running, 5 queued" in text and "no policy prior" in text and "50%" in text
 
 
 def test_policy_priors_used_are_measured_alone(reference):

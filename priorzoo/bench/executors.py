@@ -10,11 +10,13 @@ from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
+from priorzoo.bench.monitor import POLL_S, BenchMonitor
 from priorzoo.bench.store import is_finished, write_results, write_run_meta
 from priorzoo.bench.suite import RunSpec
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError, unknown
 from priorzoo.locks import DirLock
+from priorzoo.tracking.loggers import Tracking
 
 EXECUTORS = ("local", "ray")
 
@@ -76,11 +78,21 @@ def _init_worker(stop) -> None:
     _STOP = stop
 
 
-def run_one(run: RunSpec, root: Path, threads: int, pins: dict[str, str], cwd: str | None = None) -> str | None:
+def run_tracking(run: RunSpec, loggers: tuple[str, ...]) -> Tracking:
+    """How a bench run appears in TensorBoard (its own event folder under its run directory, so
+    `tensorboard --logdir OUT` lists every run by suite/task/variant/seed) and in W&B (named by
+    its label, grouped by suite/task/variant so that seeds aggregate, tagged with each part)."""
+    return Tracking(loggers, name=run.label, group=f"{run.suite}/{run.task}/{run.variant}", job_type=run.variant,
+                    tags=(run.suite, run.task, run.variant, f"seed{run.seed}"), quiet=True)  # fmt: skip
+
+
+def run_one(run: RunSpec, root: Path, threads: int, pins: dict[str, str], cwd: str | None = None,
+            loggers: tuple[str, ...] = ()) -> str | None:  # fmt: skip
     """Train one run to completion (resuming it if it was started before). Runs in a worker;
     `pins`: the bench's Hub commits (`pin_hub_sources`); `cwd`: the bench's working directory,
-    against which relative prior sources are resolved. None: not started, the bench was
-    interrupted (a run already queued to this worker when Ctrl-C came)."""
+    against which relative prior sources are resolved; `loggers`: beyond the CSVs. None: not
+    started, the bench was interrupted (a run already queued to this worker when Ctrl-C came).
+    The worker prints no progress of its own: the bench's monitor reads it from the run directory."""
     if _STOP is not None and _STOP.is_set():
         return None
     import torch
@@ -98,7 +110,7 @@ def run_one(run: RunSpec, root: Path, threads: int, pins: dict[str, str], cwd: s
         pins = {**pins, **started_pins(run, directory)}
         pin_sources(pins)
         write_run_meta(run, directory, prior_sources(run, pins))
-    rows = train(run.config, directory, progress=True, bar=False, label=run.label)
+    rows = train(run.config, directory, progress=False, label=run.label, tracking=run_tracking(run, loggers))
     return f"{run.label}: success {rows[-1]['success_rate']:.0%} at frame {rows[-1]['frame']}"
 
 
@@ -107,8 +119,10 @@ def threads_per_worker(workers: int) -> int:
 
 
 def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "local",
-            address: str | None = None, log: Callable[[str], None] = print) -> int:  # fmt: skip
-    """Run every unfinished run; returns how many failed. results.csv is refreshed as runs end."""
+            address: str | None = None, log: Callable[[str], None] = print, loggers: tuple[str, ...] = (),
+            live: bool = False) -> int:  # fmt: skip
+    """Run every unfinished run; returns how many failed. results.csv is refreshed as runs end.
+    `live`: a live table of the runs (priorzoo.bench.monitor); else plain lines through `log`."""
     if executor not in EXECUTORS:
         raise unknown("executor", executor, EXECUTORS)
     root = writable_dir(Path(root), "bench directory").resolve()  # Ray workers need not share our cwd
@@ -122,24 +136,27 @@ def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "loca
     for text, sha in pins.items():
         log(f"{text} -> commit {sha} (the runs this bench starts load it; a resumed run keeps its own)")
     run_all = _run_ray if executor == "ray" else _run_local
-    return run_all(todo, runs, root, workers, address, log, pins)
+    with BenchMonitor(todo, root, live, log) as monitor:
+        return run_all(todo, runs, root, workers, address, monitor, pins, tuple(loggers))
 
 
-def _run_local(todo, runs, root, workers, address, log, pins) -> int:
+def _run_local(todo, runs, root, workers, address, monitor, pins, loggers) -> int:
     failed, done, start = 0, 0, time.time()
     threads = threads_per_worker(workers)
     context = mp.get_context("spawn")
     stop = context.Event()
     with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=(stop,)) as pool:
-        pending = {pool.submit(run_one, r, root, threads, pins): r for r in todo}
+        pending = {pool.submit(run_one, r, root, threads, pins, loggers=loggers): r for r in todo}
         try:
             while pending:
-                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                finished, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
+                monitor.poll()
                 for fut in finished:
                     run = pending.pop(fut)
                     done += 1
+                    ok = False
                     try:
-                        msg = fut.result()
+                        msg, ok = fut.result(), True
                     except UsageError as e:  # e.g. another trainer holds this run's directory
                         failed += 1
                         msg = f"{run.label}: FAILED ({e})"
@@ -147,9 +164,10 @@ def _run_local(todo, runs, root, workers, address, log, pins) -> int:
                         failed += 1
                         msg = f"{run.label}: FAILED ({type(e).__name__}: {e})"
                     write_results(root, runs)
-                    log(f"[{done}/{len(todo)}] {msg}  ({time.time() - start:.0f}s)")
+                    monitor.finished(run, ok)
+                    monitor.log(f"[{done}/{len(todo)}] {msg}  ({time.time() - start:.0f}s)")
         except KeyboardInterrupt:
-            log("interrupted: workers checkpoint their current episode; re-run the same command to resume")
+            monitor.log("interrupted: workers checkpoint their current episode; re-run the same command to resume")
             stop.set()  # runs already queued to a worker return at once instead of starting
             pool.shutdown(wait=True, cancel_futures=True)
             write_results(root, runs)
@@ -165,7 +183,7 @@ def ray_runtime_env() -> dict:
                          "PYTHONPATH": f"{checkout}{os.pathsep}${{PYTHONPATH}}"}}  # fmt: skip
 
 
-def _run_ray(todo, runs, root, workers, address, log, pins) -> int:
+def _run_ray(todo, runs, root, workers, address, monitor, pins, loggers) -> int:
     try:
         import ray
     except ImportError:
@@ -173,17 +191,22 @@ def _run_ray(todo, runs, root, workers, address, log, pins) -> int:
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False, runtime_env=ray_runtime_env())
     threads = threads_per_worker(workers) if address is None else 1
     remote = ray.remote(num_cpus=threads)(run_one)
-    pending = {remote.remote(r, root, threads, pins, os.getcwd()): r for r in todo}
+    pending = {remote.remote(r, root, threads, pins, os.getcwd(), loggers): r for r in todo}
     failed, done = 0, 0
     while pending:
-        ready, _ = ray.wait(list(pending), num_returns=1)
+        ready, _ = ray.wait(list(pending), num_returns=1, timeout=POLL_S)
+        monitor.poll()
+        if not ready:
+            continue
         run = pending.pop(ready[0])
         done += 1
+        ok = False
         try:
-            msg = ray.get(ready[0])
+            msg, ok = ray.get(ready[0]), True
         except Exception as e:
             failed += 1
             msg = f"{run.label}: FAILED ({type(e).__name__}: {str(e).splitlines()[0]})"
         write_results(root, runs)
-        log(f"[{done}/{len(todo)}] {msg}")
+        monitor.finished(run, ok)
+        monitor.log(f"[{done}/{len(todo)}] {msg}")
     return failed

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from priorzoo.bench.suite import RunSpec
+from priorzoo.bench.suite import RunSpec, run_directory
 from priorzoo.errors import UsageError
 
 RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "return", "wall_time",
@@ -105,6 +105,14 @@ def prior_lines(out: Path, specs: tuple[str, ...] = (), tasks: list[str] | None 
                          "success_rate": q.success_rate})  # fmt: skip
 
 
+def filmed_runs(folder: Path, table: pd.DataFrame) -> pd.DataFrame:
+    """The run directory of the lowest seed of each suite, task and variant of a results table
+    (the one whose evaluation videos the report shows)."""
+    first = table.sort_values("seed", kind="stable").drop_duplicates(["suite", "task", "variant"])
+    dirs = [run_directory(folder, r.suite, r.task, r.variant, int(r.seed), str(r.run_id)) for r in first.itertuples()]
+    return first[["suite", "task", "variant", "seed"]].assign(directory=dirs)
+
+
 def write_bench_report(results: Path, meta: dict | None = None, out: Path | None = None) -> Path:
     """The report (figure, tables, Markdown) of a bench directory or results CSV."""
     import sys
@@ -124,4 +132,4 @@ def write_bench_report(results: Path, meta: dict | None = None, out: Path | None
     order += [v for v in table.variant.unique() if v not in order]
     full = {**collect_meta(" ".join(["priorzoo", *sys.argv[1:]])), **(meta or {})}
     return write_report(table, out or folder / "report", prior_lines=prior_lines(folder), meta=full,
-                        variant_order=order)  # fmt: skip
+                        variant_order=order, filmed=filmed_runs(folder, table))  # fmt: skip

@@ -91,7 +91,7 @@ class RunSpec:
         return "r" + hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:9]  # never all digits
 
     def directory(self, root: Path) -> Path:
-        return root / "runs" / self.suite / self.task / variant_slug(self.variant) / f"seed{self.seed}-{self.run_id}"
+        return run_directory(root, self.suite, self.task, self.variant, self.seed, self.run_id)
 
     @property
     def label(self) -> str:
@@ -100,6 +100,11 @@ class RunSpec:
 
 def variant_slug(name: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
+
+
+def run_directory(root: Path, suite: str, task: str, variant: str, seed: int, run_id: str) -> Path:
+    """Where a bench under `root` keeps one run (the results table names its rows the same way)."""
+    return Path(root) / "runs" / suite / task / variant_slug(variant) / f"seed{seed}-{run_id}"
 
 
 def _train_settings() -> tuple[str, ...]:
@@ -160,7 +165,7 @@ def load_suite(name_or_path: str) -> Suite:
 
 def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tuple[str, ...] | None = None,
            seeds: int | None = None, frames: int | None = None, obs: str | None = None,
-           variants: tuple[str, ...] | None = None) -> list[RunSpec]:  # fmt: skip
+           variants: tuple[str, ...] | None = None, video_every: int | None = None) -> list[RunSpec]:  # fmt: skip
     """Every run of a suite at a scale (of the named `variants` only), with the user's overrides."""
     if scale not in suite.scales:
         raise unknown(f"scale of suite '{suite.name}'", scale, suite.scales)
@@ -192,10 +197,13 @@ def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tup
                 # Baselines keep their own priors: a `--prior` override must not turn DrQ-v2 into FAC.
                 chosen = {**base, **user, **own} if variant.method == "fac" else own
                 priors = tuple(s.replace("{task}", task) for s in chosen.values())  # wherever the spec came from
+                settings = {**sc.train, **variant.train}
+                if video_every is not None:  # resumable: the run keeps its directory (run_id)
+                    settings["video_every"] = video_every
                 cfg = make_config(task, obs=obs or sc.obs, method=variant.method, priors=priors,
                                   alpha=variant.alpha, beta=variant.beta, preset=variant.preset, seed=seed,
                                   frames=frames if frames is not None else sc.frames,
                                   eval_every_frames=sc.eval_every, checkpoint_every_frames=sc.eval_every,
-                                  eval_episodes=sc.eval_episodes, **{**sc.train, **variant.train})  # fmt: skip
+                                  eval_episodes=sc.eval_episodes, **settings)  # fmt: skip
                 runs.append(RunSpec(suite.name, task, variant.name, seed, cfg))
     return runs

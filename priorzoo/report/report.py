@@ -10,6 +10,8 @@ writes, into `out_dir`:
     final_success.md / .csv              per task and variant: final success, mean over seeds + CI
     aggregates.md / .csv                 IQM and mean across tasks of the final success, with CIs
     improvement.md / .csv                probability of improvement P(X > Y) for every pair
+    stills/*.png                         with `filmed` run directories: frames of the first and
+                                         last evaluation videos of one seed per task and variant
     README.md                            the report: provenance, the figure, every table
 
 Everything is a pure function of the inputs and `seed`: the same table gives the same files.
@@ -20,6 +22,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
+import posixpath
 import platform
 import re
 import subprocess
@@ -32,6 +35,7 @@ import pandas as pd
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError
 from priorzoo.report.figures import plot_curves, save_figure, validate_prior_lines, variant_colors
+from priorzoo.report.videos import run_videos, still
 from priorzoo.report.stats import (
     CURVE_KEY,
     HOLD,
@@ -272,6 +276,38 @@ def _variants_md(df: pd.DataFrame, variants: list[str]) -> str:
     return text
 
 
+def _videos_md(filmed: pd.DataFrame | None, out_dir: Path, suites: list[str], variants: list[str]) -> str | None:
+    """A table per suite: task, variant, and stills of the first and last evaluation videos of the
+    run in `filmed` (suite, task, variant, seed, directory), each linking to its MP4 (relative
+    to the report, so the links work where the bench directory is)."""
+    if filmed is None or filmed.empty:
+        return None
+
+    def cell(r: dict, frame: int, video: Path) -> str:
+        name = f"{_slug(r['suite'])}-{_slug(r['task'])}-{_slug(r['variant'])}-seed{r['seed']}-frame{frame}.png"
+        png = still(video, out_dir / "stills" / name).relative_to(out_dir).as_posix()
+        link = posixpath.join(*Path(os.path.relpath(video, out_dir)).parts)
+        label = frames_label(frame)
+        return f"[![{_escape(r['variant'])} at {label}]({png})]({link})<br>frame {label}"
+
+    parts = []
+    for suite in suites:
+        sub = filmed[filmed["suite"] == suite]
+        rows = []
+        for task in _order(sub["task"]):
+            for v in [v for v in variants if v in set(sub.loc[sub["task"] == task, "variant"])]:
+                r = sub[(sub["task"] == task) & (sub["variant"] == v)].iloc[0].to_dict()
+                videos = run_videos(r["directory"])
+                if videos:  # none: filmed nothing (--video-every 0), or a run from before videos
+                    rows.append({"task": _escape(task), "variant": f"{_escape(v)} (seed {r['seed']})",
+                                 "first evaluation": cell(r, *videos[0]),
+                                 "last evaluation": cell(r, *videos[-1])})  # fmt: skip
+        if rows:
+            table = _md(pd.DataFrame(rows))
+            parts.append(table if len(suites) == 1 else f"### {_escape(suite)}\n\n{table}")
+    return "\n\n".join(parts) or None
+
+
 def _warnings(df: pd.DataFrame) -> list[str]:
     """Uneven data that changes how the curves and tables read."""
     out = []
@@ -299,11 +335,13 @@ def _warnings(df: pd.DataFrame) -> list[str]:
 def write_report(results: pd.DataFrame, out_dir: Path, prior_lines: pd.DataFrame | None = None,
                  meta: dict | None = None, *, variant_order: Sequence[str] | None = None,
                  frame: int | None = None, n_boot: int = 10_000, seed: int = 0,
-                 title: str | None = None) -> Path:  # fmt: skip
+                 title: str | None = None, filmed: pd.DataFrame | None = None) -> Path:  # fmt: skip
     """Write the figures, tables and README.md into `out_dir`; returns the README's path.
     `meta`: provenance shown at the top (command, commit, hardware, date, scale, and any other
     key; see `collect_meta`). `frame`: compare final success at this budget instead of each run's
-    last evaluation. `variant_order`: legend and table order (default: first appearance)."""
+    last evaluation. `variant_order`: legend and table order (default: first appearance).
+    `filmed`: one run directory per suite, task and variant (columns suite, task, variant, seed,
+    directory) whose evaluation videos the report shows as stills."""
     df = validate_results(results)
     pl = validate_prior_lines(prior_lines)
     out_dir = writable_dir(Path(out_dir), "report directory")
@@ -345,12 +383,14 @@ def write_report(results: pd.DataFrame, out_dir: Path, prior_lines: pd.DataFrame
     imp_md = _by_suite(imp, suites, _improvement_md) if len(imp) else "_(needs two variants on a common task)_"
     (out_dir / "improvement.md").write_text(f"# Probability of improvement\n\n{imp_md}\n")
 
+    videos_md = _videos_md(filmed, out_dir, suites, variants)
     readme = out_dir / "README.md"
-    readme.write_text(_readme(df, pl, meta or {}, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, title))
+    readme.write_text(_readme(df, pl, meta or {}, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, title,
+                              videos_md))  # fmt: skip
     return readme
 
 
-def _readme(df, pl, meta, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, title) -> str:
+def _readme(df, pl, meta, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, title, videos_md=None) -> str:
     n_runs = len(df[["suite", "task", "variant", "seed"]].drop_duplicates())
     seeds = df.groupby(CURVE_KEY)["seed"].nunique()
     seeds_txt = str(seeds.min()) if seeds.min() == seeds.max() else f"{seeds.min()}-{seeds.max()}"
@@ -383,6 +423,10 @@ def _readme(df, pl, meta, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, 
             L += [f"### {_escape(s)}", "", f"![Success-rate curves, {_escape(s)}](curves-{_slug(s)}.png)",
                   "", f"[PDF](curves-{_slug(s)}.pdf)", ""]  # fmt: skip
 
+    if videos_md:
+        L += ["## Evaluation videos", "", "The filmed episode (the first of each evaluation) of one seed per task and "
+              "variant, at its first and its last evaluation: four frames from reset to the horizon; the bar turns "
+              "green at the steps where the task is solved. Click a still for its MP4.", "", videos_md, ""]  # fmt: skip
     L += ["## Variants", "", _by_suite(df, suites, lambda d: _variants_md(d, variants)), ""]
     if pl is not None and len(pl):
         tab = pl.copy()
