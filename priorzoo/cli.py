@@ -132,18 +132,26 @@ def priors_eval(
     episodes: Annotated[int, typer.Option(help="episodes per measurement", callback=POSITIVE)] = 20,
     seed: Annotated[int, typer.Option(help=f"0 to {SEED_MAX}", callback=SEED)] = 0,
     out: Annotated[Optional[Path], typer.Option(help="CSV to write (resumes rows already there)")] = None,
+    video: Annotated[Optional[Path], typer.Option(metavar="DIR", help="save each policy prior acting alone (its "
+                     "measured episode 0) as DIR/<task>-<spec>.mp4; other kinds are not filmed")] = None,
 ) -> None:
     """Measure priors on their own: success alone, value-progress correlation, FP/FN rates."""
-    from priorzoo.checks import writable_file
-    from priorzoo.priors.quality import markdown, quality_table
+    from priorzoo.checks import writable_dir, writable_file
+    from priorzoo.priors.quality import markdown, quality_table, save_policy_videos
     from priorzoo.tasks import PAPER_TASKS
 
     if out is not None:
         writable_file(out, "quality CSV")
-    table = quality_table(spec, task or list(PAPER_TASKS), episodes, seed, csv=out)
+    if video is not None:
+        writable_dir(video, "video directory")
+    tasks = task or list(PAPER_TASKS)
+    table = quality_table(spec, tasks, episodes, seed, csv=out)
     print(markdown(table))
     if out:
         print(f"written: {out}")
+    if video is not None:
+        for path, solved in save_policy_videos(spec, tasks, seed, video):
+            print(f"video: {path}  ({'solved' if solved else 'not solved'})")
 
 
 @app.command()

@@ -161,3 +161,37 @@ def test_table_resumes_from_csv(tmp_path, monkeypatch):
     assert len(load_rows(out)) == 2
     text = markdown(table)
     assert "### policy priors" in text and "### success priors" in text and "fn_rate" in text
+
+
+def test_filmed_policy_episode_is_the_measured_one(render_env, envs):
+    """`film_policy` replays episode 0 of the policy meter, rendered: the same states, actions
+    and success as measuring it (a noisy prior: its own RNG restarts), plus a frame per step."""
+    from priorzoo.priors import build_prior
+    from priorzoo.priors.quality import film_policy, quality_seed, rollout
+    from priorzoo.tasks import get_task
+
+    task, spec = get_task("drawer-close"), "policy=discretized-50"
+    with EnvCache(seed=0, borrowed=[render_env]) as cache:
+        filmed = film_policy(spec, task, seed=0, envs=cache)
+        with pytest.raises(UsageError, match="only a policy prior acts alone"):
+            film_policy("value=goal-distance", task, envs=cache)
+    prior = build_prior(spec, task, 0)
+    measured = rollout(envs.get(task, render=False), quality_seed(0, 0), lambda o: prior(o)[0], [prior], False)
+    np.testing.assert_array_equal(filmed.obs["state"], measured.obs["state"])
+    np.testing.assert_array_equal(filmed.actions, measured.actions)
+    assert filmed.obs["frame"].shape == (64, 3, 84, 84) and "frame" not in measured.obs
+
+
+def test_priors_eval_saves_a_video_of_each_policy_prior(tmp_path):
+    from conftest import run_cli
+    from priorzoo.tracking.video import read_video
+
+    res = run_cli("priors", "eval", "policy=expert", "success=env", "--task", "drawer-close", "--episodes", "1",
+                  "--video", str(tmp_path / "v"), timeout=180)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert [p.name for p in (tmp_path / "v").iterdir()] == ["drawer-close-policy-expert.mp4"]  # not the success prior
+    assert f"video: {tmp_path / 'v' / 'drawer-close-policy-expert.mp4'}  (solved)" in res.stdout
+    frames = read_video(tmp_path / "v" / "drawer-close-policy-expert.mp4")
+    assert frames.shape == (64, 168, 168, 3)
+    bar = frames[:, -2, 4:-4].astype(float).mean(axis=1)
+    assert bar[0, 0] > 150 and bar[-1, 1] > 150  # red at the reset, green once the expert has closed the drawer
