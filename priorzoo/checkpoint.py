@@ -267,6 +267,11 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def file_entries(folder: Path, names: list[str] | tuple[str, ...]) -> list[tuple[str, int, str]]:
+    """(name, bytes, sha256) of each file, in order: exactly what an upload of them holds."""
+    return [(f, (folder / f).stat().st_size, sha256(folder / f)) for f in names]
+
+
 def validate_folder(folder: str | os.PathLike) -> tuple[dict, list[tuple[str, int, str]]]:
     """Check a folder is a complete checkpoint; (config, [(file, size, sha256)] in FILES order).
 
@@ -282,7 +287,7 @@ def validate_folder(folder: str | os.PathLike) -> tuple[dict, list[tuple[str, in
     if not tensors:
         raise UsageError(f"'{folder / WEIGHTS_NAME}' holds no tensors")
     check_card(folder / CARD_NAME)
-    return config, [(f, (folder / f).stat().st_size, sha256(folder / f)) for f in FILES]
+    return config, file_entries(folder, FILES)
 
 
 def check_card(path: Path) -> None:
@@ -392,6 +397,16 @@ def render_card(config: dict) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def card_with_section(card: str, section: str) -> str:
+    """The card with `section` (Markdown from its own `## ` heading) before its Usage section, or
+    at its end when it has none."""
+    marker = "\n## Usage\n"
+    head, found, tail = card.partition(marker)
+    if not found:
+        return card.rstrip("\n") + "\n\n" + section.strip("\n") + "\n"
+    return head.rstrip("\n") + "\n\n" + section.strip("\n") + "\n" + marker + tail
 
 
 def usage_lines(kind: str, name: str, repo: str, task: str) -> list[str]:

@@ -22,13 +22,14 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 from priorzoo.checks import writable_dir
-from priorzoo.checkpoint import FILES, validate_folder
+from priorzoo.checkpoint import CARD_NAME, FILES, card_with_section, file_entries, validate_folder
 from priorzoo.errors import UsageError
 
 PREFIX = "hf:"
@@ -41,6 +42,7 @@ _RESOLVED_PATHS: dict[str, Path] = {}
 # "hf:ORG/NAME@REV" -> the commit this process must load for it, whatever REV names now: a bench
 # resolves each source once in its parent and pins it in every worker (`pin_sources`)
 _PINS: dict[str, str] = {}
+VIDEO_NAME = "replay.gif"  # a policy prior acting alone, shown in its card (a GIF renders on every page)
 
 
 # ---- names ------------------------------------------------------------------------------------
@@ -171,6 +173,29 @@ def plan_lines(folder: Path, repo_id: str, revision: str | None, tag: str | None
     return lines
 
 
+def stage_video(folder: Path, config: dict, stage: Path) -> Path:
+    """Into `stage`: the checkpoint's files, VIDEO_NAME (its policy prior acting alone on its first
+    task: episode 0 of the quality meter, seed 0) and a card with a section that shows it."""
+    from priorzoo.priors.quality import film_policy
+    from priorzoo.tracking.video import write_gif
+
+    task = config["tasks"][0]
+    spec = f"policy={config['name']}@{folder.resolve()}"
+    episode = film_policy(spec, task, seed=0)
+    write_gif(stage / VIDEO_NAME, episode.obs["frame"], episode.success)
+    for name in FILES:
+        if name != CARD_NAME:
+            shutil.copyfile(folder / name, stage / name)
+    hit = episode.first_success()
+    outcome = f"solved at agent step {hit}" if hit is not None else f"not solved in {len(episode.actions)} steps"
+    section = (f"## Acting alone\n\n![policy={config['name']} acting alone on {task}]({VIDEO_NAME})\n\n"
+               f"The prior's own actions on {task}, no learning ({outcome}): episode 0 of "
+               f"`priorzoo priors eval policy={config['name']}@... --task {task}` (seed 0). The bar turns green "
+               "at the steps where Meta-World reports success.\n")  # fmt: skip
+    (stage / CARD_NAME).write_text(card_with_section((folder / CARD_NAME).read_text(), section))
+    return stage
+
+
 def publish(
     folder: str | os.PathLike,
     repo: str,
@@ -181,13 +206,16 @@ def publish(
     token: str | None = None,
     commit_message: str | None = None,
     echo: Callable[[str], None] = print,
+    video: bool = True,
 ) -> PublishResult:
     """Upload a checkpoint folder (validated first) to `repo`, on branch `revision`, optionally tagged.
 
-    Only the checkpoint's own files (config.json, model.safetensors, README.md) are uploaded.
-    `dry_run` prints the exact files, sizes and sha256 that would be uploaded and touches nothing
-    (no network). Otherwise: create_repo(exist_ok), create_branch if `revision` is not main,
-    upload_folder, create_tag on the new commit.
+    Only the checkpoint's own files (config.json, model.safetensors, README.md) are uploaded;
+    with `video`, a policy prior's upload also holds VIDEO_NAME, the prior acting alone, and its
+    card shows it (`stage_video`: rendered here, a few seconds). `dry_run` prints the exact files,
+    sizes and sha256 that would be uploaded and touches nothing (no network). Otherwise:
+    create_repo(exist_ok), create_branch if `revision` is not main, upload_folder, create_tag on
+    the new commit.
     """
     folder = Path(folder)
     config, files = validate_folder(folder)
@@ -195,6 +223,17 @@ def publish(
     for what, value in (("revision", revision), ("tag", tag)):
         if value is not None and not _REVISION.match(value):
             raise UsageError(f"bad {what} '{value}'")
+    with tempfile.TemporaryDirectory(prefix="priorzoo-publish-") as tmp:
+        upload = folder
+        if video and config["kind"] == "policy":
+            upload = stage_video(folder, config, Path(tmp))
+            files = file_entries(upload, (*FILES, VIDEO_NAME))
+        return _publish(folder, upload, config, files, repo, revision, tag, private, dry_run, token,
+                        commit_message, echo)  # fmt: skip
+
+
+def _publish(folder, upload, config, files, repo, revision, tag, private, dry_run, token, commit_message,
+             echo) -> PublishResult:  # fmt: skip
     lines = plan_lines(folder, repo, revision, tag, private, files)
     if dry_run:
         echo("dry run: would upload " + lines[0])
@@ -212,8 +251,8 @@ def publish(
         api.create_repo(repo, private=private, exist_ok=True)
         if revision not in (None, "main"):
             api.create_branch(repo, branch=revision, exist_ok=True)
-        info = api.upload_folder(repo_id=repo, folder_path=folder, revision=revision, allow_patterns=list(FILES),
-                                 commit_message=message)  # fmt: skip
+        info = api.upload_folder(repo_id=repo, folder_path=upload, revision=revision,
+                                 allow_patterns=[name for name, _, _ in files], commit_message=message)  # fmt: skip
         commit = info.oid
         if tag:
             api.create_tag(repo, tag=tag, revision=commit)

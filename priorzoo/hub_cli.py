@@ -22,12 +22,14 @@ def publish(
     tag: Annotated[Optional[str], typer.Option(help="tag the new commit, e.g. v1")] = None,
     private: Annotated[bool, typer.Option("--private", help="create the repository private")] = False,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="print the exact files, sizes and sha256; upload nothing")] = False,
+    video: Annotated[bool, typer.Option("--video/--no-video", help="a policy prior: film it acting alone on its first "
+                                        "task and show the GIF in its card (replay.gif)")] = True,
 ) -> None:
     """Publish a prior checkpoint folder to the Hugging Face Hub (HF_ENDPOINT, HF_TOKEN)."""
     from priorzoo.checkpoint import read_config
     from priorzoo.hub import publish as run
 
-    result = run(folder, repo, revision=revision, tag=tag, private=private, dry_run=dry_run)
+    result = run(folder, repo, revision=revision, tag=tag, private=private, dry_run=dry_run, video=video)
     if not result.dry_run:
         cfg = read_config(folder)
         print(f"use it: --prior {cfg['kind']}={cfg['name']}@hf:{result.repo_id}@{result.tag or result.commit}")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import socket
 import subprocess
@@ -247,6 +248,81 @@ def test_dry_run_lists_exactly_the_saved_folder(tmp_path, capsys, monkeypatch):
     (tmp_path / "ck" / CARD_NAME).write_text("---\nlicense: mit\n---\nno library\n")
     with pytest.raises(UsageError, match="library_name: priorzoo"):
         publish(tmp_path / "ck", REPO, dry_run=True)
+
+
+def test_publish_puts_a_policy_prior_acting_alone_into_its_card(tmp_path, monkeypatch):
+    """A policy prior's upload: its three files, replay.gif (the prior's episode, filmed by
+    `film_policy`: a stand-in here) and a card with a section showing it; the folder itself is
+    left as it was. `video=False`, or a prior of another kind: the three files only."""
+    from types import SimpleNamespace
+
+    import huggingface_hub
+    from PIL import Image
+
+    import priorzoo.priors.quality as quality
+    from priorzoo import hub
+    from priorzoo.checkpoint import check_card
+    from priorzoo.priors.quality import Episode
+
+    folder = tmp_path / "ck"
+    shutil.copytree(ROOT / "checkpoints" / "distilled-cpu", folder)
+    before = file_digests(folder)
+    filmed = []
+
+    def film(spec, task, seed=0, envs=None):
+        filmed.append((spec, task, seed))
+        frames = np.random.default_rng(0).integers(0, 255, (5, 3, 84, 84), dtype=np.uint8)
+        obs = {"state": np.zeros((5, 39), np.float32), "success": np.array([0, 0, 0, 1, 1], np.float32), "frame": frames}
+        return Episode(obs, np.zeros((4, 4), np.float32))
+
+    uploads = []
+
+    class FakeApi:
+        def __init__(self, token=None):
+            pass
+
+        def create_repo(self, *args, **kwargs):
+            pass
+
+        def upload_folder(self, repo_id, folder_path, revision, allow_patterns, commit_message):
+            uploads.append({name: (Path(folder_path) / name).read_bytes() for name in allow_patterns})
+            return SimpleNamespace(oid="c" * 40, commit_url=None)
+
+    monkeypatch.setattr(quality, "film_policy", film)
+    monkeypatch.setattr(huggingface_hub, "HfApi", FakeApi)
+    monkeypatch.setattr(hub, "offline", lambda: False)
+    dry = hub.publish(folder, REPO, dry_run=True, echo=lambda line: None)
+    result = hub.publish(folder, REPO, echo=lambda line: None)
+    task = read_config(folder)["tasks"][0]
+    assert filmed == [(f"policy=distilled@{folder.resolve()}", task, 0)] * 2
+    assert [f for f, _, _ in result.files] == [*FILES, hub.VIDEO_NAME] and dry.files == result.files
+    (sent,) = uploads
+    assert list(sent) == [*FILES, hub.VIDEO_NAME]
+    assert {f: hashlib.sha256(sent[f]).hexdigest() for f in sent} == {f: d for f, _, d in result.files}
+    (tmp_path / "card.md").write_bytes(sent[CARD_NAME])
+    check_card(tmp_path / "card.md")  # still a valid card
+    card = sent[CARD_NAME].decode()
+    assert card.index("## Acting alone") < card.index("## Usage")
+    assert f"![policy=distilled acting alone on {task}](replay.gif)" in card and "solved at agent step 3" in card
+    assert card.replace(card[card.index("## Acting alone") : card.index("## Usage")], "") == \
+        (folder / CARD_NAME).read_text()  # the section is all that changed  # fmt: skip
+    (tmp_path / "replay.gif").write_bytes(sent[hub.VIDEO_NAME])
+    with Image.open(tmp_path / "replay.gif") as gif:
+        assert gif.n_frames == 5 and gif.size == (168, 168)
+    assert file_digests(folder) == before and not (folder / hub.VIDEO_NAME).exists()
+    assert [f for f, _, _ in hub.publish(folder, REPO, dry_run=True, video=False, echo=lambda line: None).files] == list(FILES)
+    assert len(filmed) == 2
+
+
+def test_publish_dry_run_films_the_shipped_policy_prior():
+    """The real thing, in a process of its own (it renders): the distilled prior acting alone."""
+    from conftest import run_cli
+
+    res = run_cli("publish", str(ROOT / "checkpoints" / "distilled-cpu"), "--repo", REPO, "--dry-run", timeout=180)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "would upload 4 files" in res.stdout, res.stdout
+    size = int(re.search(r"replay\.gif\s+(\d+)\s+sha256", res.stdout).group(1))
+    assert 20_000 < size < 400_000, size
 
 
 def test_hub_source_grammar():
