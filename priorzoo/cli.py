@@ -19,6 +19,18 @@ app.add_typer(priors_app, name="priors")
 PriorOpt = Annotated[Optional[list[str]], typer.Option("--prior", "-p", help="KIND=SPEC, repeatable (see README)")]
 
 
+def _loggers(value: Optional[list[str]]) -> list[str]:
+    from priorzoo.tracking.loggers import check_loggers
+
+    return list(check_loggers(value or ()))
+
+
+LoggerOpt = Annotated[Optional[list[str]], typer.Option(
+    "--logger", callback=_loggers, help="csv (always written), tensorboard (RUN/tb/) or wandb (RUN/wandb/; "
+    "WANDB_MODE=offline works with no network); repeatable; tensorboard and wandb need their extras")]  # fmt: skip
+VIDEO_HELP = "film the first episode of every N-th evaluation, and of the last, as RUN/videos/frame_<F>.mp4; 0: none"
+
+
 @app.command()
 def tasks(all: Annotated[bool, typer.Option("--all", help="every Meta-World MT1 task, not just the paper's")] = False) -> None:
     """List the task suite: name, Meta-World id, horizon (frames), camera."""
@@ -47,12 +59,15 @@ def train(
     device: Annotated[str, typer.Option(help="auto, cpu, cuda, cuda:1, ...")] = "auto",
     threads: Annotated[int, typer.Option(help="torch threads (0: torch's default)", callback=NON_NEGATIVE)] = 0,
     set_: Annotated[Optional[list[str]], typer.Option("--set", help="KEY=VALUE for other hyperparameters, e.g. lr=3e-4 (repeatable)")] = None,
+    logger: LoggerOpt = None,
+    video_every: Annotated[int, typer.Option(metavar="N", help=VIDEO_HELP, callback=NON_NEGATIVE)] = 1,
 ) -> None:
     """Train FAC or a baseline on one task; resumes if --out holds a run with the same config."""
     import torch
 
     from priorzoo.config import make_config, parse_settings
     from priorzoo.tasks import get_task
+    from priorzoo.tracking.loggers import Tracking
     from priorzoo.trainer import train as run
 
     get_task(task)
@@ -61,13 +76,16 @@ def train(
         settings["bf16"] = True
     cfg = make_config(task, obs=obs, method=method, priors=tuple(prior or ()), alpha=alpha, beta=beta, preset=preset,
                       frames=frames, seed=seed, eval_every_frames=eval_every, checkpoint_every_frames=eval_every,
-                      eval_episodes=eval_episodes, layout=layout, device=device, **settings)  # fmt: skip
+                      eval_episodes=eval_episodes, layout=layout, device=device, video_every=video_every,
+                      **settings)  # fmt: skip
     if threads:
         torch.set_num_threads(threads)
     out = out or Path("runs") / f"{task}-{method}-{obs}-s{seed}"
-    rows = run(cfg, out)
+    rows = run(cfg, out, tracking=Tracking(tuple(logger or ())))
     last = rows[-1]
     print(f"done: {out}  frame {last['frame']}  success {last['success_rate']:.0%}  (eval.csv has {len(rows)} evaluations)")
+    if "tensorboard" in (logger or ()):
+        print(f"curves: tensorboard --logdir {out}")
 
 
 @app.command()
@@ -127,18 +145,26 @@ def priors_eval(
     episodes: Annotated[int, typer.Option(help="episodes per measurement", callback=POSITIVE)] = 20,
     seed: Annotated[int, typer.Option(help=f"0 to {SEED_MAX}", callback=SEED)] = 0,
     out: Annotated[Optional[Path], typer.Option(help="CSV to write (resumes rows already there)")] = None,
+    video: Annotated[Optional[Path], typer.Option(metavar="DIR", help="save each policy prior acting alone (its "
+                     "measured episode 0) as DIR/<task>-<spec>.mp4; other kinds are not filmed")] = None,
 ) -> None:
     """Measure priors on their own: success alone, value-progress correlation, FP/FN rates."""
-    from priorzoo.checks import writable_file
-    from priorzoo.priors.quality import markdown, quality_table
+    from priorzoo.checks import writable_dir, writable_file
+    from priorzoo.priors.quality import markdown, quality_table, save_policy_videos
     from priorzoo.tasks import PAPER_TASKS
 
     if out is not None:
         writable_file(out, "quality CSV")
-    table = quality_table(spec, task or list(PAPER_TASKS), episodes, seed, csv=out)
+    if video is not None:
+        writable_dir(video, "video directory")
+    tasks = task or list(PAPER_TASKS)
+    table = quality_table(spec, tasks, episodes, seed, csv=out)
     print(markdown(table))
     if out:
         print(f"written: {out}")
+    if video is not None:
+        for path, solved in save_policy_videos(spec, tasks, seed, video):
+            print(f"video: {path}  ({'solved' if solved else 'not solved'})")
 
 
 @app.command()
@@ -156,12 +182,17 @@ def bench(
     address: Annotated[Optional[str], typer.Option(help="Ray cluster address (default: a local Ray)")] = None,
     out: Annotated[Optional[Path], typer.Option(help="results directory (re-running resumes it)")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="list the runs and exit")] = False,
+    logger: LoggerOpt = None,
+    video_every: Annotated[Optional[int], typer.Option(metavar="N", help=VIDEO_HELP + " (default: the suite's, else 1)",
+                                                       callback=NON_NEGATIVE)] = None,
 ) -> None:
-    """Run a suite of FAC variants over tasks x seeds; keep every result; render the report."""
+    """Run a suite of FAC variants over tasks x seeds; keep every result; render the report.
+    On a terminal a live table shows each task x variant; otherwise one line per evaluation."""
     from priorzoo.bench.run import run_bench
 
     run_bench(suite, out, tuple(prior or ()), _names(tasks), _names(variants), seeds, frames, obs, scale, workers,
-              executor, address, dry_run)  # fmt: skip
+              executor, address, dry_run, loggers=tuple(logger or ()), video_every=video_every,
+              live=sys.stdout.isatty())  # fmt: skip
 
 
 def _names(text: str | None) -> tuple[str, ...] | None:

@@ -19,7 +19,8 @@ def atomic_write(path: Path, data: str | bytes | Callable[[Path], None]) -> Path
     """Write `data` (text, bytes, or a function that writes the file it is given) to a temporary
     file beside `path`, then rename it over `path` (atomic on one filesystem)."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")  # per process: two writers never share one
+    # per process (two writers never share one), and with the suffix, for writers that go by it
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
     try:
         if callable(data):
             data(tmp)

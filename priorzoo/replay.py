@@ -117,11 +117,7 @@ class Replay:
     def save_episode(self, folder: Path, index: int, episode: dict[str, np.ndarray]) -> None:
         folder.mkdir(parents=True, exist_ok=True)
         path = self.episode_path(folder, index)
-        def write(tmp: Path) -> None:
-            with open(tmp, "wb") as f:  # a file object: np.savez would add ".npz" to the temporary's name
-                np.savez(f, **{k: episode[k] for k in self.fields})
-
-        atomic_write(path, write)
+        atomic_write(path, lambda tmp: np.savez(tmp, **{k: episode[k] for k in self.fields}))
 
     def load_episodes(self, folder: Path, count: int) -> None:
         """Refill from the first `count` saved episodes (the newest `capacity` of them)."""

@@ -19,16 +19,18 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
               tasks: tuple[str, ...] | None = None, variants: tuple[str, ...] | None = None,
               seeds: int | None = None, frames: int | None = None, obs: str | None = None,
               scale: str | None = None, workers: int = 2, executor: str = "local", address: str | None = None,
-              dry_run: bool = False, log: Callable[[str], None] = print) -> Path | None:  # fmt: skip
+              dry_run: bool = False, loggers: tuple[str, ...] = (), video_every: int | None = None,
+              live: bool = False, log: Callable[[str], None] = print) -> Path | None:  # fmt: skip
     """Run (or resume) a suite into `out`; returns its results.csv (None for a dry run). Raises
-    UsageError when runs failed, after everything else is written."""
+    UsageError when runs failed, after everything else is written. `loggers`: tensorboard, wandb
+    (priorzoo.tracking); `live`: a live table instead of one line per evaluation."""
     import torch
 
     if executor not in EXECUTORS:  # before --out is created
         raise unknown("executor", executor, EXECUTORS)
     s = load_suite(suite or DEFAULT_SUITE)
     scale = scale or ("paper" if torch.cuda.is_available() else "cpu")
-    runs = expand(s, scale, tuple(priors), tasks, seeds, frames, obs, variants)
+    runs = expand(s, scale, tuple(priors), tasks, seeds, frames, obs, variants, video_every)
     out = Path(out) if out is not None else Path("runs") / "bench" / f"{s.name}-{scale}"
     hw = f"GPU {torch.cuda.get_device_name()}" if torch.cuda.is_available() else f"{os.cpu_count()} CPU cores, no GPU"
     log(f"suite {s.name} ({s.description}); scale {scale} ({hw}); {len(runs)} runs -> {out}")
@@ -38,7 +40,7 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
         return None
     writable_dir(out, "bench directory")
     with DirLock(out, "bench"):
-        failed = execute(runs, out, workers, executor, address, log=log)
+        failed = execute(runs, out, workers, executor, address, log=log, loggers=loggers, live=live)
         results = write_results(out, runs)
         log(f"results: {results}")
         for task in sorted({r.task for r in runs}):  # the suite's lines and every policy prior used
@@ -50,6 +52,10 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
             if not failed:
                 raise
             log(f"report: not written ({e})")
+    if "tensorboard" in loggers:
+        log(f"curves: tensorboard --logdir {out}")
+    if "wandb" in loggers and os.environ.get("WANDB_MODE") == "offline":
+        log(f"W&B: upload the offline runs with `wandb sync {out}/runs/*/*/*/*/wandb/offline-run-*`")
     if failed:
         raise UsageError(f"{failed} run(s) failed; see the messages above and re-run to retry them")
     return results

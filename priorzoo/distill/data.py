@@ -211,6 +211,5 @@ def split_episodes(episodes: Sequence, val_fraction: float) -> tuple[list, list]
 
 
 def _save_episode(tmp: Path, ep, seed: int) -> None:
-    with open(tmp, "wb") as f:  # a file object: np.savez would add ".npz" to the temporary's name
-        np.savez_compressed(f, frames=ep.obs["frame"], states=ep.obs["state"], actions=ep.actions,
-                            success=ep.obs["success"], episode_seed=np.int64(seed))  # fmt: skip
+    np.savez_compressed(tmp, frames=ep.obs["frame"], states=ep.obs["state"], actions=ep.actions,
+                        success=ep.obs["success"], episode_seed=np.int64(seed))  # fmt: skip

@@ -57,6 +57,8 @@ def load_videos(root: Path, tasks: list[str] | None = None) -> list[Video]:
     videos = []
     for folder in chosen:
         for item in sorted(folder.iterdir()):
+            if item.name.startswith("."):  # hidden: e.g. a half-written file (priorzoo.files.atomic_write)
+                continue
             if item.is_dir():
                 frames = read_image_folder(item)
             elif item.suffix.lower() == ".mp4":
@@ -74,7 +76,7 @@ def load_videos(root: Path, tasks: list[str] | None = None) -> list[Video]:
 def read_image_folder(folder: Path) -> np.ndarray:
     import cv2
 
-    files = [f for f in folder.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES]
+    files = [f for f in folder.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and not f.name.startswith(".")]
     numeric = all(f.stem.isdigit() for f in files)
     files.sort(key=lambda f: (int(f.stem), f.name) if numeric else (0, f.name))
     frames = []
