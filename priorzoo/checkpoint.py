@@ -1,4 +1,4 @@
-"""The Hub-ready checkpoint folder of a torch-module-backed prior, and its model card.
+"""The Hub-ready checkpoint folder of a torch-module-backed prior (its card: priorzoo.cards).
 
 A folder holds exactly three files, and is what `priorzoo publish` uploads, byte for byte:
 
@@ -53,15 +53,9 @@ WEIGHTS_NAME = "model.safetensors"
 CARD_NAME = "README.md"
 FILES = (CONFIG_NAME, WEIGHTS_NAME, CARD_NAME)  # the folder that is uploaded, in this order
 PICKLE_SUFFIXES = (".bin", ".pt", ".pth", ".pkl", ".pickle", ".ckpt")
-DEFAULT_LICENSE = "mit"
 REQUIRED = ("kind", "name", "arch", "tasks", "train_command", "metrics")
 COMPONENT = "component"  # a network priors are built from (the inverse dynamics model), not a prior
 CHECKPOINT_KINDS = (*KINDS, COMPONENT)
-KIND_WORDS = {"policy": "policy prior M_pi(s|T)", "value": "value prior M_V(s|T)",
-              "success": "success-reward prior M_R(s|T)", COMPONENT: "building block of priors"}  # fmt: skip
-KIND_OUTPUT = {"policy": "an action in [-1, 1]^4", "value": "a scalar value",
-               "success": "a 0/1 success flag", COMPONENT: "what its description says"}  # fmt: skip
-
 
 # ---- config -----------------------------------------------------------------------------------
 def validate_config(config: Any, kind: str | None = None, name: str | None = None, where: str = "config") -> dict:
@@ -152,7 +146,11 @@ def save_prior_checkpoint(folder: str | os.PathLike, module: nn.Module, config: 
     # make the bytes (and the published sha256) differ between two saves of the same weights
     atomic_write(folder / WEIGHTS_NAME, lambda p: save_file(tensors, str(p), metadata={"format": "pt"}))
     atomic_write(folder / CONFIG_NAME, config_text(config))
-    text = render_card(config) if card is None else card
+    if card is None:
+        from priorzoo.cards import render_card  # the card module reads this one's configs
+
+        card = render_card(config)
+    text = card
     atomic_write(folder / CARD_NAME, text)
     return folder
 
@@ -262,152 +260,13 @@ def validate_folder(folder: str | os.PathLike) -> tuple[dict, list[tuple[str, in
     tensors = read_weights(folder)
     if not tensors:
         raise UsageError(f"'{folder / WEIGHTS_NAME}' holds no tensors")
+    from priorzoo.cards import check_card  # the card module reads this one's configs
+
     check_card(folder / CARD_NAME)
     return config, file_entries(folder, FILES)
 
 
-def check_card(path: Path) -> None:
-    from huggingface_hub import ModelCard
-
-    try:
-        card = ModelCard.load(path)
-    except Exception as e:  # its YAML errors are ValueError, yaml.YAMLError, ...
-        raise UsageError(f"model card '{path}' does not parse: {str(e).splitlines()[0]}") from None
-    if card.data.to_dict().get("library_name") != "priorzoo":
-        raise UsageError(f"model card '{path}' has no 'library_name: priorzoo' in its YAML metadata")
-
-
-# ---- model cards ------------------------------------------------------------------------------
-def card_tags(config: dict) -> list[str]:
-    kind = config["kind"]
-    return ["reinforcement-learning", "robotics", "metaworld", "priorzoo", kind if kind == COMPONENT else f"{kind}-prior"]
-
-
-def card_data(config: dict):
-    """The card's YAML metadata as a huggingface_hub ModelCardData."""
-    from huggingface_hub import EvalResult, ModelCardData
-
-    model_name = config.get("hub_repo") or f"priorzoo-{config['kind']}-{config['name']}"
-    results = [
-        EvalResult(task_type="reinforcement-learning", task_name=f"{config['kind']} prior quality",
-                   dataset_type="metaworld", dataset_name="Meta-World MT1: " + ", ".join(config["tasks"]),
-                   metric_type=metric, metric_name=metric, metric_value=value)
-        for metric, value in sorted(config["metrics"].items())
-    ] + [
-        EvalResult(task_type="reinforcement-learning", task_name=f"{config['kind']} prior quality",
-                   dataset_type=f"metaworld/{task}", dataset_name=f"Meta-World MT1 {task}",
-                   metric_type=metric, metric_name=metric, metric_value=value)
-        for task, metrics in sorted(config.get("task_metrics", {}).items())
-        for metric, value in sorted(metrics.items())
-    ]  # fmt: skip
-    return ModelCardData(
-        library_name="priorzoo",
-        license=config.get("license", DEFAULT_LICENSE),
-        tags=card_tags(config),
-        pipeline_tag="reinforcement-learning",
-        model_name=model_name,
-        eval_results=results or None,
-        metaworld_tasks=list(config["tasks"]),
-        prior_kind=config["kind"],
-        prior_name=config["name"],
-    )
-
-
-def render_card(config: dict) -> str:
-    """The model card of a checkpoint config: deterministic, so it can be checked against it."""
-    config = validate_config(config)
-    kind, name, tasks = config["kind"], config["name"], config["tasks"]
-    repo = config.get("hub_repo") or "ORG/NAME"
-    task = tasks[0]
-    lines = [
-        "---",
-        card_data(config).to_yaml().rstrip("\n"),
-        "---",
-        "",
-        f"# priorzoo {kind}{'' if kind == COMPONENT else ' prior'} `{name}`" + (f" ({repo})" if config.get("hub_repo") else ""),
-        "",
-        f"A {KIND_WORDS[kind]} for priorzoo (Foundation RL on Meta-World): "
-        f"given an observation of task T it returns {KIND_OUTPUT[kind]}. The Foundation Actor-Critic "
-        f"(FAC) learns from its policy, value and success priors alone, with no environment reward.",
-        "",
-    ]
-    if config.get("description"):
-        lines += [config["description"].strip(), ""]
-    lines += [
-        f"- provider: `{kind}={name}` (the priorzoo registry rebuilds the network from `config.json`)",
-        f"- tasks: {', '.join(tasks)}",
-        f"- license: {config.get('license', DEFAULT_LICENSE)}",
-        "",
-        "## Architecture",
-        "",
-        "| hyperparameter | value |",
-        "|---|---|",
-        *[f"| {k} | `{json.dumps(v, sort_keys=True)}` |" for k, v in sorted(config["arch"].items())],
-        "",
-        "## Training",
-        "",
-        "Produced by exactly this command:",
-        "",
-        "```bash",
-        config["train_command"].strip(),
-        "```",
-        "",
-        "## Quality",
-        "",
-    ]
-    rows = [(", ".join(tasks), m, v) for m, v in sorted(config["metrics"].items())] + [
-        (t, m, v) for t, ms in sorted(config.get("task_metrics", {}).items()) for m, v in sorted(ms.items())
-    ]
-    if rows:
-        lines += ["| tasks | metric | value |", "|---|---|---|", *[f"| {t} | {m} | {v:g} |" for t, m, v in rows]]
-    else:
-        lines += ["Not measured yet."]
-    lines += ["", "Measured by `priorzoo` (see `priorzoo/priors/quality.py` for what each metric means).", ""]
-    if kind != COMPONENT:  # a component is used by the distill pipelines, never named in a spec
-        lines += usage_lines(kind, name, repo, task)
-    lines += [
-        "## Files",
-        "",
-        f"- `{CONFIG_NAME}`: kind, provider, architecture, tasks, training command, metrics",
-        f"- `{WEIGHTS_NAME}`: the network's state_dict",
-        "",
-    ]
-    return "\n".join(lines)
-
-
-def card_with_section(card: str, section: str) -> str:
-    """The card with `section` (Markdown from its own `## ` heading) before its Usage section, or
-    at its end when it has none."""
-    marker = "\n## Usage\n"
-    head, found, tail = card.partition(marker)
-    if not found:
-        return card.rstrip("\n") + "\n\n" + section.strip("\n") + "\n"
-    return head.rstrip("\n") + "\n\n" + section.strip("\n") + "\n" + marker + tail
-
-
-def usage_lines(kind: str, name: str, repo: str, task: str) -> list[str]:
-    return [
-        "## Usage",
-        "",
-        "```bash",
-        f"priorzoo bench --prior {kind}={name}@hf:{repo}@REV",
-        f"priorzoo train --task {task} --prior {kind}={name}@hf:{repo}@REV",
-        "```",
-        "",
-        "```python",
-        "from priorzoo.priors import build_prior",
-        "from priorzoo.tasks import get_task",
-        "",
-        f'prior = build_prior("{kind}={name}@hf:{repo}@REV", get_task("{task}"), seed=1)',
-        "```",
-        "",
-        "REV is a tag, branch or commit sha (omit `@REV` for `main`); pin a tag or a sha for "
-        "reproducible runs. Weights load with safetensors and strict key matching.",
-        "",
-    ]
-
-
-# ---- shipped checkpoints and their cards ------------------------------------------------------
+# ---- shipped checkpoints ------------------------------------------------------
 def find_checkpoints(root: str | os.PathLike) -> dict[str, Path]:
     """Every checkpoint folder under `root` (any depth), by folder name (names must be unique)."""
     root = Path(root)
@@ -426,35 +285,3 @@ def find_checkpoints(root: str | os.PathLike) -> dict[str, Path]:
             raise UsageError(f"two checkpoints named '{name}': {found[name]} and {cfg.parent}")
         found[name] = cfg.parent
     return found
-
-
-def check_cards(checkpoints_root: str | os.PathLike, cards_dir: str | os.PathLike) -> list[str]:
-    """What is out of date: one line per problem (empty when every card matches its config).
-
-    For each checkpoint folder NAME under checkpoints_root, both `cards_dir/NAME.md` and the
-    folder's own README.md must equal `render_card(config)`.
-    """
-    problems = []
-    cards_dir = Path(cards_dir)
-    for name, folder in find_checkpoints(checkpoints_root).items():
-        want = render_card(read_config(folder))
-        for path in (cards_dir / f"{name}.md", folder / CARD_NAME):
-            if not path.is_file():
-                problems.append(f"{path}: missing (card of {folder})")
-            elif path.read_text() != want:
-                problems.append(f"{path}: out of date with {folder / CONFIG_NAME}")
-    return problems
-
-
-def sync_cards(checkpoints_root: str | os.PathLike, cards_dir: str | os.PathLike) -> list[Path]:
-    """Regenerate `cards_dir/NAME.md` and each folder's README.md; returns the files rewritten."""
-    cards_dir = Path(cards_dir)
-    written = []
-    for name, folder in find_checkpoints(checkpoints_root).items():
-        text = render_card(read_config(folder))
-        for path in (cards_dir / f"{name}.md", folder / CARD_NAME):
-            if not path.is_file() or path.read_text() != text:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                path.write_text(text)
-                written.append(path)
-    return written

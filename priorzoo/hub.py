@@ -28,7 +28,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from priorzoo.checkpoint import CARD_NAME, FILES, card_with_section, file_entries, validate_folder
+from priorzoo.cards import card_with_section
+from priorzoo.checkpoint import CARD_NAME, FILES, file_entries, validate_folder
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError
 

@@ -59,7 +59,8 @@ def cards(
     check: Annotated[bool, typer.Option("--check", help="change nothing; exit 1 if any card is out of date")] = False,
 ) -> None:
     """Regenerate the model card of every shipped checkpoint (its README.md and model_cards/<name>.md)."""
-    from priorzoo.checkpoint import check_cards, find_checkpoints, sync_cards
+    from priorzoo.cards import check_cards, sync_cards
+    from priorzoo.checkpoint import find_checkpoints
 
     found = find_checkpoints(checkpoints)
     if check:

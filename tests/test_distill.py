@@ -12,7 +12,8 @@ import pytest
 import torch
 from conftest import ROOT, subprocess_env
 
-from priorzoo.checkpoint import check_cards, find_checkpoints, read_config
+from priorzoo.cards import check_cards
+from priorzoo.checkpoint import find_checkpoints, read_config
 from priorzoo.distill.data import EpisodeRecord, load_episodes, split_episodes
 from priorzoo.distill.idm import IDMSettings, PairBatches, action_errors, idm_loss, label_actions, load_idm, run_idm
 from priorzoo.distill.indomain_vip import VIPSettings, run_vip, vip_loss

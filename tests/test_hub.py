@@ -27,19 +27,17 @@ import pytest
 import torch
 from torch import nn
 
+from priorzoo.cards import check_cards, render_card, sync_cards
 from priorzoo.checkpoint import (
     CARD_NAME,
     CONFIG_NAME,
     FILES,
     WEIGHTS_NAME,
-    check_cards,
     load_prior_checkpoint,
     read_config,
-    render_card,
-    require_task,
+    require_task,  # fmt: skip
     save_prior_checkpoint,
-    sync_cards,
-)  # fmt: skip
+)
 from priorzoo.errors import UsageError
 from priorzoo.paths import SHIPPED_DIR
 from priorzoo.priors import registry
@@ -271,7 +269,7 @@ def test_publish_puts_a_policy_prior_acting_alone_into_its_card(tmp_path, monkey
 
     import priorzoo.priors.quality as quality
     from priorzoo import hub
-    from priorzoo.checkpoint import check_card
+    from priorzoo.cards import check_card
     from priorzoo.priors.quality import Episode
 
     folder = tmp_path / "ck"

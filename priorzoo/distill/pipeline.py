@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 from torch import nn
 
-from priorzoo.checkpoint import save_prior_checkpoint, sync_cards
+from priorzoo.cards import sync_cards
+from priorzoo.checkpoint import save_prior_checkpoint
 from priorzoo.checks import writable_dir, writable_file
 from priorzoo.distill.training import FitSettings
 from priorzoo.hub_cli import CARDS_DIR, CHECKPOINTS_ROOT
