@@ -204,11 +204,12 @@ def _names(text: str | None) -> tuple[str, ...] | None:
 def figures(
     results: Annotated[Path, typer.Argument(help="a bench directory or its results.csv")],
     out: Annotated[Path, typer.Option(help="report directory, e.g. reports/fig3")] = None,
+    finished: Annotated[bool, typer.Option("--finished", help="only the runs that reached their frames (not those still running)")] = False,
 ) -> None:
     """Render success-rate curves, frames-to-threshold, IQM and improvement tables, and a report."""
     from priorzoo.bench.store import write_bench_report
 
-    print(f"report: {write_bench_report(results, out=out or Path('reports') / 'figures')}")
+    print(f"report: {write_bench_report(results, out=out or Path('reports') / 'figures', finished=finished)}")
 
 
 from priorzoo.distill.cli import app as distill_app  # noqa: E402  (typer commands of their own modules)

@@ -642,3 +642,20 @@ def test_figures_writes_the_report(reference, tmp_path):
     with pytest.raises(UsageError) as e:  # the same path as the CLI's, without another process
         write_bench_report(tmp_path / "nothing", out=out)
     one_line_error(e, "no results.csv", "nothing")
+
+
+def test_figures_of_finished_runs_leave_out_a_run_in_progress(reference, tmp_path):
+    bench = tmp_path / "bench"
+    shutil.copytree(reference, bench, ignore=shutil.ignore_patterns("replay", "videos", "tb", "*.pt"))
+    config = next((bench / "runs").glob("**/config.json"))  # one run asks for more frames than it has
+    cfg = json.loads(config.read_text())
+    config.write_text(json.dumps({**cfg, "frames": cfg["frames"] * 2}))
+    res = run_cli("figures", str(bench), "--finished", "--out", str(tmp_path / "fig"), timeout=180)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "2 runs:" in (tmp_path / "fig" / "README.md").read_text()
+    assert "3 runs:" in write_bench_report(bench, out=tmp_path / "all").read_text()
+    for other in (bench / "runs").glob("**/config.json"):
+        other.write_text(json.dumps({**json.loads(other.read_text()), "frames": cfg["frames"] * 2}))
+    with pytest.raises(UsageError) as e:
+        write_bench_report(bench, out=tmp_path / "none", finished=True)
+    one_line_error(e, "has reached its frames", "--finished")

@@ -183,6 +183,7 @@ def test_filmed_policy_episode_is_the_measured_one(render_env, envs):
 
 def test_priors_eval_saves_a_video_of_each_policy_prior(tmp_path):
     from conftest import run_cli
+
     from priorzoo.tracking.video import read_video
 
     res = run_cli("priors", "eval", "policy=expert", "success=env", "--task", "drawer-close", "--episodes", "1",

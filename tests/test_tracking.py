@@ -14,12 +14,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import popen_cli, run_cli
+
 from priorzoo.errors import UsageError
+from priorzoo.rundir import episode_seed
 from priorzoo.tracking.loggers import Tracker, Tracking, check_loggers
 from priorzoo.tracking.video import BAR, SCALE, read_video, write_gif, write_mp4
-from priorzoo.rundir import episode_seed
 from priorzoo.trainer import Counters
 
 FRAMES, EVAL_EVERY = 5000, 1000

@@ -107,8 +107,25 @@ def filmed_runs(folder: Path, table: pd.DataFrame) -> pd.DataFrame:
     return first[["suite", "task", "variant", "seed"]].assign(directory=dirs)
 
 
-def write_bench_report(results: Path, meta: dict | None = None, out: Path | None = None) -> Path:
-    """The report (figure, tables, Markdown) of a bench directory or results CSV."""
+def finished_rows(table: pd.DataFrame, folder: Path) -> pd.DataFrame:
+    """The rows of the runs that reached the frames their config.json asks for (a run still in
+    progress would pull its variant's seed mean down at the frames it has not reached yet)."""
+    from priorzoo.bench.suite import run_directory
+
+    keep = []
+    for key, rows in table.groupby(["suite", "task", "variant", "seed", "run_id"], sort=False):
+        config = run_directory(folder, *key) / "config.json"
+        if config.is_file() and rows.frame.max() >= json.loads(config.read_text())["frames"]:
+            keep.append(rows)
+    if not keep:
+        raise UsageError(f"no run under '{folder}' has reached its frames yet (leave out --finished to see them)")
+    return pd.concat(keep)
+
+
+def write_bench_report(results: Path, meta: dict | None = None, out: Path | None = None,
+                       finished: bool = False) -> Path:  # fmt: skip
+    """The report (figure, tables, Markdown) of a bench directory or results CSV; `finished`: of
+    the runs that reached their frames only."""
     import sys
 
     from priorzoo.bench.suite import load_suite
@@ -116,6 +133,8 @@ def write_bench_report(results: Path, meta: dict | None = None, out: Path | None
 
     folder = results if results.is_dir() else results.parent
     table = load_results(results)
+    if finished:
+        table = finished_rows(table, folder)
     order = []  # variants in their suite's order (the table itself is sorted by name)
     for name in table.suite.unique():
         try:
