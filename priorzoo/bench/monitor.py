@@ -25,7 +25,7 @@ from pathlib import Path
 
 from priorzoo.bench.suite import RunSpec
 from priorzoo.replay import Replay
-from priorzoo.rundir import REPLAY
+from priorzoo.rundir import EVAL_CSV, REPLAY
 from priorzoo.tasks import get_task
 
 POLL_S = 1.0  # how often the executors poll the run directories (and the table is redrawn)
@@ -62,7 +62,7 @@ class RunView:
 
     def _mtimes(self) -> tuple:
         return tuple(p.stat().st_mtime_ns if p.exists() else None
-                     for p in (self.directory / "eval.csv", self.directory / "replay"))  # fmt: skip
+                     for p in (self.directory / EVAL_CSV, self.directory / REPLAY))  # fmt: skip
 
     def _count_episodes(self) -> int:
         n = self.episodes  # files are named by episode index and never deleted: probe forward
@@ -84,7 +84,7 @@ class RunView:
         elif now > self._first[0] and self.frame > self._first[1]:
             self.fps = (self.frame - self._first[1]) / (now - self._first[0])
         try:
-            with open(self.directory / "eval.csv", newline="") as f:
+            with open(self.directory / EVAL_CSV, newline="") as f:
                 rows = list(csv.DictReader(f))
         except FileNotFoundError:
             return []

@@ -21,6 +21,7 @@ import pandas as pd
 from priorzoo.bench.suite import RunSpec, run_directory
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
+from priorzoo.rundir import CONFIG, EVAL_CSV
 
 RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "return", "wall_time",
                   "obs", "method", "policy", "value", "success", "run_id", "sources"]  # fmt: skip
@@ -38,7 +39,7 @@ def write_run_meta(run: RunSpec, directory: Path, sources: dict[str, str]) -> No
 
 def is_finished(run: RunSpec, directory: Path) -> bool:
     """Its last evaluation is at (or past) the requested frames."""
-    path = directory / "eval.csv"
+    path = directory / EVAL_CSV
     if not path.exists():
         return False
     ev = pd.read_csv(path)
@@ -54,13 +55,13 @@ def collect(out: Path, runs: list[RunSpec] | None = None) -> pd.DataFrame:
     frames = []
     for meta_path in sorted((out / "runs").glob("**/run.json")):
         directory = meta_path.parent
-        if not (directory / "eval.csv").exists():
+        if not (directory / EVAL_CSV).exists():
             continue
         meta = json.loads(meta_path.read_text())
         if current.get((meta["suite"], meta["task"], meta["variant"], meta["seed"]), meta["run_id"]) != meta["run_id"]:
             continue  # superseded by the current configuration of the same run
-        cfg = json.loads((directory / "config.json").read_text())
-        ev = pd.read_csv(directory / "eval.csv")
+        cfg = json.loads((directory / CONFIG).read_text())
+        ev = pd.read_csv(directory / EVAL_CSV)
         if ev.empty:
             continue
         for key in ("suite", "task", "variant", "seed", "run_id"):
@@ -114,7 +115,7 @@ def finished_rows(table: pd.DataFrame, folder: Path) -> pd.DataFrame:
 
     keep = []
     for key, rows in table.groupby(["suite", "task", "variant", "seed", "run_id"], sort=False):
-        config = run_directory(folder, *key) / "config.json"
+        config = run_directory(folder, *key) / CONFIG
         if config.is_file() and rows.frame.max() >= json.loads(config.read_text())["frames"]:
             keep.append(rows)
     if not keep:

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
 from priorzoo.errors import UsageError, unknown
+from priorzoo.files import atomic_write
 
 if TYPE_CHECKING:
     from priorzoo.trainer import Counters
@@ -178,7 +179,7 @@ class WandbLogger:
         else:
             run_id = uuid.uuid4().hex[:12]
             id_file.parent.mkdir(parents=True, exist_ok=True)
-            id_file.write_text(run_id + "\n")
+            atomic_write(id_file, run_id + "\n")
         # offline, every session is a piece of its own under the same id (W&B warns about `resume`)
         resume = None if os.environ.get("WANDB_MODE") in ("offline", "dryrun") else "allow"
         try:
