@@ -10,7 +10,7 @@ Prints, all measured in this one process (so the ratios share the machine's load
   2. per-agent-step costs: env step, render, priors (each kind), act, replay sample, update;
      the policy prior's share of a state training step (target <= 5%), and the share of the
      update spent in matrix-multiply kernels (what bounds the ratio in part 1);
-  3. pixel DrQ-v2 updates/s at batch 256, fp32 and bf16 autocast + channels_last, and env
+  3. pixel DrQ-v2 updates/s at batch 256, fp32 and bf16 weights (channels_last), and env
      frames/s with 84x84 rendering.
 Requires the `baselines` extra (stable-baselines3) for part 1's comparison.
 """
@@ -29,6 +29,7 @@ from priorzoo.agent.drqv2 import AgentConfig, DrQV2Agent
 from priorzoo.config import make_config
 from priorzoo.envs import MetaWorldEnv
 from priorzoo.priors.base import OBS_KEYS
+from priorzoo.replay import stack_batches
 from priorzoo.rundir import episode_seed
 from priorzoo.tasks import get_task
 from priorzoo.trainer import Trainer
@@ -45,18 +46,18 @@ def per_call(fn, n: int) -> float:
 
 def our_loop(frames: int, priors: tuple[str, ...], bf16: bool = False) -> tuple[float, Trainer]:
     cfg = make_config(TASK, obs="state", priors=priors, num_seed_frames=1000, frames=10**9, bf16=bf16)
-    tr = Trainer(cfg, out=Path(tempfile.mkdtemp()), progress=False)
-    i = 0
-    while tr.c.frame < cfg.num_seed_frames + 500:  # fill replay past the seed phase
-        ep, _ = tr.run_episode(episode_seed(0, 0, i), train=True)
-        tr.replay.add(ep)
+    tr = Trainer([cfg], [Path(tempfile.mkdtemp())], progress=False)
+    run, i = tr.members[0], 0
+    while run.c.frame < cfg.num_seed_frames + 500:  # fill replay past the seed phase
+        [(ep, _)] = tr.run_episode([episode_seed(0, 0, i)], train=True)
+        run.replay.add(ep)
         i += 1
-    start_frame, start = tr.c.frame, time.perf_counter()
-    while tr.c.frame < start_frame + frames:
-        ep, _ = tr.run_episode(episode_seed(0, 0, i), train=True)
-        tr.replay.add(ep)
+    start_frame, start = run.c.frame, time.perf_counter()
+    while run.c.frame < start_frame + frames:
+        [(ep, _)] = tr.run_episode([episode_seed(0, 0, i)], train=True)
+        run.replay.add(ep)
         i += 1
-    return (tr.c.frame - start_frame) / (time.perf_counter() - start), tr
+    return (run.c.frame - start_frame) / (time.perf_counter() - start), tr
 
 
 def sb3_loop(frames: int) -> float:
@@ -100,14 +101,15 @@ def breakdown(tr: Trainer) -> dict[str, float]:
         nonlocal s
         s = env.step(action) if not s.last else env.reset(1)
 
-    ep, _ = tr.run_episode(episode_seed(0, 0, 10**6), train=True)
+    run = tr.members[0]
+    [(ep, _)] = tr.run_episode([episode_seed(0, 0, 10**6)], train=True)
     obs = {k: ep[k] for k in OBS_KEYS if k in ep}  # priors see whole episodes
     costs = {"env step": per_call(env_step, 2000)}
-    for kind, prior in tr.priors.items():
+    for kind, prior in run.priors.items():
         costs[f"prior {kind} ({tr.cfg.priors[kind]})"] = per_call(lambda: prior(obs), 50) / len(ep["state"])
-    costs["act"] = per_call(lambda: tr.agent.act(s.state, 10**6, False), 2000)
-    costs["replay sample"] = per_call(lambda: tr.replay.sample(256), 200)
-    batch = tr.replay.sample(256)
+    costs["act"] = per_call(lambda: tr.agent.act(s.state[None], 10**6, False), 2000)
+    costs["replay sample"] = per_call(lambda: run.replay.sample(256), 200)
+    batch = stack_batches([run.replay.sample(256)])
     costs["update (per update)"] = per_call(lambda: tr.agent.update(batch, 10**6), 200)
     return costs
 
@@ -116,7 +118,7 @@ def matmul_share(tr: Trainer, updates: int = 50) -> float:
     """Fraction of the update's CPU time spent in matrix-multiply kernels (torch profiler)."""
     from torch.profiler import profile
 
-    batch = tr.replay.sample(256)
+    batch = stack_batches([tr.members[0].replay.sample(256)])
     with profile() as prof:
         for _ in range(updates):
             tr.agent.update(batch, 10**6)
@@ -129,12 +131,12 @@ def pixel_costs() -> dict[str, float]:
     out = {}
     for bf16 in (False, True):
         agent = DrQV2Agent(AgentConfig(obs="pixels", bf16=bf16), (9, 84, 84))
-        batch = {"obs": torch.randint(0, 255, (256, 9, 84, 84), dtype=torch.uint8),
-                 "next_obs": torch.randint(0, 255, (256, 9, 84, 84), dtype=torch.uint8),
-                 "action": torch.rand(256, 4) * 2 - 1, "reward": torch.rand(256, 1),
-                 "discount": torch.full((256, 1), 0.97), "prior_action": torch.zeros(256, 4)}  # fmt: skip
+        batch = {"obs": torch.randint(0, 255, (1, 256, 9, 84, 84), dtype=torch.uint8),
+                 "next_obs": torch.randint(0, 255, (1, 256, 9, 84, 84), dtype=torch.uint8),
+                 "action": torch.rand(1, 256, 4) * 2 - 1, "reward": torch.rand(1, 256, 1),
+                 "discount": torch.full((1, 256, 1), 0.97), "prior_action": torch.zeros(1, 256, 4)}  # fmt: skip
         agent.update(batch, 10**6)
-        out[f"pixel update b256 {'bf16+channels_last' if bf16 else 'fp32'} (updates/s)"] = 1 / per_call(
+        out[f"pixel update b256 {'bf16 weights' if bf16 else 'fp32'} (updates/s)"] = 1 / per_call(
             lambda: agent.update(batch, 10**6), 5)
     env = MetaWorldEnv(get_task(TASK), seed=0, render=True)
     s = env.reset(0)
@@ -163,10 +165,10 @@ def main() -> None:
     theirs = sb3_loop(args.frames)
     ours_bf16, _ = our_loop(args.frames, state_priors, bf16=True)
     learned, tl = our_loop(args.frames, ())  # the default priors read rendered frames
-    tl.env.close()  # one GL context at a time in a process
+    tl.close()  # one GL context at a time in a process
     print("\n1. state training loop (env + priors + updates), env frames/s")
     print(f"   priorzoo FAC (discretized-50 expert prior):   {ours:8.1f}   {ours / theirs:.2f}x SB3  (target >= 2x)")
-    print(f"   the same with --bf16 (autocast on the MLPs):    {ours_bf16:8.1f}   {ours_bf16 / theirs:.2f}x SB3")
+    print(f"   the same with --bf16 (bf16 weight copies):      {ours_bf16:8.1f}   {ours_bf16 / theirs:.2f}x SB3")
     print(f"   SB3 TD3, same sizes/batch/update ratio:         {theirs:8.1f}")
     print(f"   FAC with the default (learned, frame) priors:   {learned:8.1f}   (renders 84x84 for the priors)")
 

@@ -62,7 +62,7 @@ def train(task: str, out: str | Path, obs: str = "state", method: str = "fac", p
 def run_suite(suite: str, out: str | Path, **options) -> pd.DataFrame:
     """Run (or resume) a bench suite (a name in priorzoo/suites or a .toml path) into `out`, as
     `priorzoo bench` does; `options`: priors, tasks, variants (tuples of names), seeds, frames,
-    obs, scale, workers, executor, address. Returns the results table: one row per evaluation of
+    obs, scale, workers, group, executor, address. Returns the results table: one row per evaluation of
     every run (suite, task, variant, seed, frame, success_rate, ...)."""
     import pandas as pd
 

@@ -55,7 +55,7 @@ def train(
     eval_every: Annotated[int, typer.Option(help="frames between evaluations", callback=POSITIVE)] = 10_000,
     eval_episodes: Annotated[int, typer.Option(callback=POSITIVE)] = 20,
     layout: Annotated[str, typer.Option(help="random (new layout per episode) or fixed")] = "random",
-    bf16: Annotated[bool, typer.Option(help="bf16 autocast + channels_last for the pixel encoder")] = False,
+    bf16: Annotated[bool, typer.Option(help="bf16 matmuls and convolutions on bf16 copies of the weights")] = False,
     device: Annotated[str, typer.Option(help="auto, cpu, cuda, cuda:1, ...")] = "auto",
     threads: Annotated[int, typer.Option(help="torch threads (0: torch's default)", callback=NON_NEGATIVE)] = 0,
     set_: Annotated[Optional[list[str]], typer.Option("--set", help="KEY=VALUE for other hyperparameters, e.g. lr=3e-4 (repeatable)")] = None,
@@ -178,6 +178,10 @@ def bench(
     obs: Annotated[Optional[str], typer.Option(help="state or pixels (default: the scale's)")] = None,
     scale: Annotated[Optional[str], typer.Option(help="paper or cpu (default: paper with a GPU, else cpu)")] = None,
     workers: Annotated[int, typer.Option(help="parallel runs", callback=POSITIVE)] = 2,
+    group: Annotated[Optional[int], typer.Option(metavar="N", callback=POSITIVE,
+                                                 help="train up to N seeds of one configuration side by side in one "
+                                                      "worker: the same results as alone, up to float rounding "
+                                                      "(default: 3 without a GPU, else 1)")] = None,
     executor: Annotated[str, typer.Option(help="local (process pool) or ray")] = "local",
     address: Annotated[Optional[str], typer.Option(help="Ray cluster address (default: a local Ray)")] = None,
     out: Annotated[Optional[Path], typer.Option(help="results directory (re-running resumes it)")] = None,
@@ -192,7 +196,7 @@ def bench(
 
     run_bench(suite, out, tuple(prior or ()), _names(tasks), _names(variants), seeds, frames, obs, scale, workers,
               executor, address, dry_run, loggers=tuple(logger or ()), video_every=video_every,
-              live=sys.stdout.isatty())  # fmt: skip
+              live=sys.stdout.isatty(), group=group)  # fmt: skip
 
 
 def _names(text: str | None) -> tuple[str, ...] | None:

@@ -11,8 +11,11 @@
   replays exactly the same layouts; with `layout="random"` each episode seed draws its own object
   and goal positions, with `layout="fixed"` every episode uses the layout of the run seed.
 
-Keep one rendering env per process (several GL contexts in one process can draw into each other);
-the trainer uses the same env for training and evaluation episodes for this reason.
+Several rendering envs may live in one process (a group of runs has one each): each renders
+through its own MuJoCo renderer, which makes its GL context current first, and their frames are
+the same as alone (tests/test_group.py). What breaks is closing one while others still render
+(FACTS.md), so the trainer keeps its envs for training and evaluation alike and closes them all
+at the end.
 """
 
 from __future__ import annotations

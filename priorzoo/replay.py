@@ -60,6 +60,13 @@ def stacked_frames(frames: np.ndarray, k: np.ndarray, frame_stack: int) -> np.nd
     return picked.reshape(*picked.shape[:-4], -1, *picked.shape[-2:])
 
 
+def stack_batches(batches: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """Members' batches (B, ...) -> one (G, B, ...) batch, the agent's input (a view for G = 1)."""
+    if len(batches) == 1:
+        return {k: v.unsqueeze(0) for k, v in batches[0].items()}
+    return {k: torch.stack([b[k] for b in batches]) for k in batches[0]}
+
+
 class Replay:
     def __init__(self, fields: dict[str, tuple[tuple[int, ...], np.dtype]], steps_per_episode: int,
                  capacity: int, obs_key: str, frame_stack: int, nstep: int, discount: float,

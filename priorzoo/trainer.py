@@ -11,6 +11,8 @@ Ctrl-C finishes the current episode, checkpoints and exits; a second Ctrl-C exit
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import json
 import signal
 import sys
@@ -31,7 +33,7 @@ from priorzoo.locks import DirLock
 from priorzoo.methods import get_method
 from priorzoo.priors import PriorSet, needs_of
 from priorzoo.priors.base import KINDS, OBS_KEYS
-from priorzoo.replay import Replay, stack_indices, transition_rewards
+from priorzoo.replay import Replay, stack_batches, stack_indices, transition_rewards
 from priorzoo.rundir import CHECKPOINT, CONFIG, EVAL_CSV, REPLAY, TRAIN_CSV, episode_seed, obs_shape
 from priorzoo.tasks import get_task
 from priorzoo.tracking.loggers import Tracker, Tracking
@@ -54,34 +56,67 @@ class Counters:
     logged: dict[str, list[int]] = field(default_factory=dict)  # logger -> [eval rows, train rows] sent to it
 
 
+@dataclass
+class Member:
+    """One run of a group: everything of its own (the agent's networks are shared, member i's
+    slice of them is this run's)."""
+
+    cfg: TrainConfig
+    out: Path
+    label: str
+    tracking: Tracking
+    env: MetaWorldEnv
+    priors: PriorSet | None = None
+    replay: Replay | None = None
+    c: Counters = field(default_factory=Counters)
+    ckpt_frame: int = 0  # frame of the last checkpoint
+    tracker: Tracker = field(default_factory=lambda: Tracker({}, {}))
+
+
 class Trainer:
-    def __init__(self, cfg: TrainConfig, out: Path, progress: bool = True, bar: bool = True,
-                 label: str | None = None, tracking: Tracking | None = None) -> None:  # fmt: skip
-        self.cfg, self.out, self.show_progress, self.bar = cfg, Path(out), progress, bar
-        self.tracking, self.tracker = tracking or Tracking(), Tracker({}, {})
-        self.label = label or self.out.name
+    """Trains one run, or a group of runs that differ only in their seed, in lockstep: every
+    member steps its own env, keeps its own priors, replay, counters and run directory, and the
+    agent updates all members at once (priorzoo.agent.group). A member's run directory is the same
+    as if it had trained alone, and so are its results up to float rounding (README, "Grouped
+    seeds")."""
+
+    def __init__(self, cfgs: list[TrainConfig], outs: list[Path], progress: bool = True, bar: bool = True,
+                 labels: list[str] | None = None, trackings: list[Tracking] | None = None) -> None:  # fmt: skip
+        if len(cfgs) != len(outs) or not cfgs:
+            raise ValueError("a group needs one run directory per config, and at least one")
+        self.cfg = cfg = cfgs[0]  # what the members share
+        if any(dataclasses.replace(other, seed=cfg.seed) != cfg for other in cfgs[1:]):
+            raise UsageError("runs trained as a group may differ only in their seed")
+        self.show_progress, self.bar = progress, bar
         self.task = get_task(cfg.task)
-        specs = cfg.specs
-        self.needs = PriorSet.needs(specs)
-        writable_dir(self.out, "run directory")  # a bad --out fails here, before any env, renderer or prior exists
-        self.env = MetaWorldEnv(self.task, cfg.seed, render=self.renders or cfg.video_every > 0,
-                                action_repeat=cfg.action_repeat,
-                                image_size=cfg.image_size, layout=cfg.layout)  # fmt: skip
+        self.needs = PriorSet.needs(cfg.specs)
+        labels = labels or [Path(o).name for o in outs]
+        trackings = trackings or [Tracking() for _ in cfgs]
+        self.members: list[Member] = []
         try:
-            self.priors = PriorSet.build(specs, self.task, cfg.seed)
-        except BaseException:  # a bad checkpoint, Ctrl-C while loading: free the renderer now
-            self.env.close()
+            for c, out, label, tracking in zip(cfgs, outs, labels, trackings):
+                writable_dir(Path(out), "run directory")  # a bad --out fails here, before any env or prior exists
+                env = MetaWorldEnv(self.task, c.seed, render=self.renders or c.video_every > 0,
+                                   action_repeat=c.action_repeat, image_size=c.image_size, layout=c.layout)  # fmt: skip
+                m = Member(c, Path(out), label, tracking, env)
+                self.members.append(m)
+                m.priors = PriorSet.build(c.specs, self.task, c.seed)
+                m.replay = Replay(self.fields(), env.steps_per_episode, c.replay_capacity,
+                                  "frame" if c.obs == "pixels" else "state", c.frame_stack, c.nstep,
+                                  c.discount, c.reward, c.seed)  # fmt: skip
+        except BaseException:  # a bad checkpoint, Ctrl-C while loading: free the renderers now
+            self.close()
             raise
-        torch.manual_seed(cfg.seed)
-        pixels = cfg.obs == "pixels"
+        torch.manual_seed(cfg.seed)  # for a prior plugin that draws from torch's global generator
         # the method's agent, known here only through the `Agent` protocol (priorzoo.agent.base)
-        self.agent: Agent = make_agent(get_method(cfg.method).agent, cfg.agent, obs_shape(cfg), ACTION_DIM)
-        self.replay = Replay(self.fields(), self.env.steps_per_episode, cfg.replay_capacity,
-                             "frame" if pixels else "state", cfg.frame_stack, cfg.nstep,
-                             cfg.discount, cfg.reward, cfg.seed)  # fmt: skip
-        self.c = Counters()
+        self.agent: Agent = make_agent(get_method(cfg.method).agent, cfg.agent, obs_shape(cfg), ACTION_DIM,
+                                       seeds=tuple(c.seed for c in cfgs))  # fmt: skip
         self._stop = 0  # SIGINTs received
-        self._ckpt_frame = 0  # frame of the last checkpoint
+
+    @property
+    def lead(self) -> Counters:
+        """The counters every member shares (step, frame, episode, evals): the first member's."""
+        return self.members[0].c
 
     @property
     def renders(self) -> bool:
@@ -96,6 +131,10 @@ class Trainer:
             f["frame"] = ((3, self.cfg.image_size, self.cfg.image_size), np.uint8)
         return f
 
+    def close(self) -> None:
+        for m in self.members:
+            m.env.close()
+
     # ---- observations --------------------------------------------------------------------
     def agent_obs(self, frames: list[np.ndarray], s: Step) -> np.ndarray:
         if self.cfg.obs == "state":
@@ -104,47 +143,60 @@ class Trainer:
         idx = stack_indices(np.array(len(frames) - 1), self.cfg.frame_stack)
         return np.concatenate([frames[i] for i in idx], axis=0)
 
-    # ---- one episode -----------------------------------------------------------------------
-    def run_episode(self, seed: int, train: bool,
-                    video: bool = False) -> tuple[dict[str, np.ndarray], dict[str, float]]:  # fmt: skip
+    # ---- one episode of every member -------------------------------------------------------
+    def run_episode(self, seeds: list[int], train: bool,
+                    video: list[bool] | None = None) -> list[tuple[dict[str, np.ndarray], dict[str, float]]]:  # fmt: skip
+        """One episode per member (member i's seeded by seeds[i]), in lockstep: one `act` and one
+        `update` serve all members. Returns each member's (episode, metrics)."""
+        members, video = self.members, video or [False] * len(self.members)
         if train:
-            self.priors.begin_episode(self.env, seed)
+            for m, seed in zip(members, seeds):
+                m.priors.begin_episode(m.env, seed)
         # the agent acts on the policy prior (an extension): ask it at every step, and store
         # exactly what it answered; otherwise it runs once, batched, on the finished episode
-        per_step = train and self.agent.acts_on_prior and self.priors.policy is not None
+        per_step = train and self.agent.acts_on_prior and members[0].priors.policy is not None
         # frames are for the priors (training only), a pixel agent and a video: a state agent's
         # other evaluation episodes render nothing
-        render = self.renders if train else (self.cfg.obs == "pixels" or video)
-        s = self.env.reset(seed, render=render)
-        rows: list[dict] = []
-        frames: list[np.ndarray] = []
-        metrics: dict[str, float] = {}
-        acted = 0  # steps that acted with the policy prior's action
+        render = [self.renders if train else (self.cfg.obs == "pixels" or v) for v in video]
+        steps = [m.env.reset(seed, render=r) for m, seed, r in zip(members, seeds, render)]
+        rows: list[list[dict]] = [[] for _ in members]
+        frames: list[list[np.ndarray]] = [[] for _ in members]
+        metrics: list[dict[str, float]] = [{} for _ in members]
+        acted = np.zeros(len(members))  # steps that acted with the policy prior's action
         while True:
-            if s.frame is not None:
-                frames.append(s.frame)
-            row = {"state": s.state, "env_reward": s.reward, "success": s.success}
-            if s.frame is not None:
-                row["frame"] = s.frame
-            if per_step:
-                obs = {k: np.asarray(row[k])[None] for k in OBS_KEYS if k in row}
-                row["prior_action"] = self.priors(obs, kinds=("policy",))["prior_action"][0]
-            rows.append(row)
-            if s.last:
+            for m, s, mrows, mframes in zip(members, steps, rows, frames):
+                if s.frame is not None:
+                    mframes.append(s.frame)
+                row = {"state": s.state, "env_reward": s.reward, "success": s.success}
+                if s.frame is not None:
+                    row["frame"] = s.frame
+                if per_step:
+                    obs = {k: np.asarray(row[k])[None] for k in OBS_KEYS if k in row}
+                    row["prior_action"] = m.priors(obs, kinds=("policy",))["prior_action"][0]
+                mrows.append(row)
+            if steps[0].last:  # the members' episodes have the same length: one task, one horizon
                 break
-            action = self.agent.act(self.agent_obs(frames, s), self.c.step, eval_mode=not train,
-                                    prior_action=row.get("prior_action"))  # fmt: skip
-            row["action"] = action
-            acted += self.agent.acted_on_prior
+            obs = np.stack([self.agent_obs(f, s) for f, s in zip(frames, steps)])
+            prior = np.stack([r[-1]["prior_action"] for r in rows]) if per_step else None
+            actions, on_prior = self.agent.act(obs, self.lead.step, eval_mode=not train, prior_action=prior)
+            acted += on_prior
             if train:
-                self.c.step += 1
-                if self.c.step * self.cfg.action_repeat >= self.cfg.num_seed_frames and \
-                        self.c.step % self.cfg.update_every_steps == 0:  # fmt: skip
-                    metrics = self.agent.update(self.replay.sample(self.cfg.batch_size), self.c.step)
-            s = self.env.step(action, render=render)
-            if train:
-                self.c.frame += self.frames_of(len(rows))
-        metrics = {**metrics, "prior_acts": acted / max(1, len(rows) - 1)}
+                for m in members:
+                    m.c.step += 1
+                if self.lead.step * self.cfg.action_repeat >= self.cfg.num_seed_frames and \
+                        self.lead.step % self.cfg.update_every_steps == 0:  # fmt: skip
+                    batch = stack_batches([m.replay.sample(self.cfg.batch_size) for m in members])
+                    metrics = self.agent.update(batch, self.lead.step)
+            for i, m in enumerate(members):
+                rows[i][-1]["action"] = actions[i]
+                steps[i] = m.env.step(actions[i], render=render[i])
+                if train:
+                    m.c.frame += self.frames_of(len(rows[i]))
+        return [self.finish_episode(m, r, f, {**mt, "prior_acts": float(a) / max(1, len(r) - 1)}, train, per_step, v)
+                for m, r, f, mt, a, v in zip(members, rows, frames, metrics, acted, video)]  # fmt: skip
+
+    def finish_episode(self, m: Member, rows: list[dict], frames: list[np.ndarray], metrics: dict, train: bool,
+                       per_step: bool, video: bool) -> tuple[dict[str, np.ndarray], dict[str, float]]:  # fmt: skip
         rows[-1]["action"] = np.zeros(ACTION_DIM, np.float32)
         episode = {k: np.stack([np.asarray(r.get(k, 0.0), dtype) for r in rows])
                    for k, (_, dtype) in self.fields().items()}  # fmt: skip
@@ -155,82 +207,96 @@ class Trainer:
             # Replay only samples finished episodes, so the priors nothing acted on see the whole
             # episode in one batch: one network call instead of one per step.
             kinds = ("value", "success") if per_step else KINDS
-            episode.update(self.priors({k: episode[k] for k in OBS_KEYS if k in episode}, kinds=kinds))
+            episode.update(m.priors({k: episode[k] for k in OBS_KEYS if k in episode}, kinds=kinds))
         return episode, metrics
 
     def frames_of(self, steps_done: int) -> int:
         """Frames the last agent step took (the final one may repeat fewer times)."""
         return min(self.cfg.action_repeat, self.task.horizon - (steps_done - 1) * self.cfg.action_repeat)
 
-    def evaluate(self) -> dict:
-        successes, returns = [], []
+    def evaluate(self) -> list[dict]:
+        successes, returns = [[] for _ in self.members], [[] for _ in self.members]
         for i in range(self.cfg.eval_episodes):
-            film = i == 0 and self.video_due()  # rendering consumes no RNG: results are the same either way
-            ep, _ = self.run_episode(episode_seed(self.cfg.seed, 1, i), train=False, video=film)
-            if film:
-                write_mp4(self.out / "videos" / f"frame_{self.c.frame}.mp4", ep["frame"], ep["success"])
-            successes.append(float(ep["success"].max()))
-            returns.append(float(ep["env_reward"].sum()))
-        self.c.evals += 1
-        row = {"frame": self.c.frame, "step": self.c.step, "episode": self.c.episode,
-               "success_rate": float(np.mean(successes)), "return": float(np.mean(returns)),
-               "wall_time": round(self.c.wall_time, 2)}  # fmt: skip
-        self.c.eval_rows.append(row)
-        return row
+            # rendering consumes no RNG: results are the same either way
+            film = [i == 0 and self.video_due(m) for m in self.members]
+            seeds = [episode_seed(m.cfg.seed, 1, i) for m in self.members]
+            for k, (m, (ep, _), f) in enumerate(zip(self.members, self.run_episode(seeds, False, film), film)):
+                if f:
+                    write_mp4(m.out / "videos" / f"frame_{m.c.frame}.mp4", ep["frame"], ep["success"])
+                successes[k].append(float(ep["success"].max()))
+                returns[k].append(float(ep["env_reward"].sum()))
+        rows = []
+        for m, su, re in zip(self.members, successes, returns):
+            m.c.evals += 1
+            rows.append({"frame": m.c.frame, "step": m.c.step, "episode": m.c.episode,
+                         "success_rate": float(np.mean(su)), "return": float(np.mean(re)),
+                         "wall_time": round(m.c.wall_time, 2)})  # fmt: skip
+            m.c.eval_rows.append(rows[-1])
+        return rows
 
-    def video_due(self) -> bool:
+    def video_due(self, m: Member) -> bool:
         """The first episode of every `video_every`-th evaluation, and of the last, is filmed."""
-        every = self.cfg.video_every
-        return every > 0 and (self.c.evals % every == 0 or self.c.frame >= self.cfg.frames)
+        every = m.cfg.video_every
+        return every > 0 and (m.c.evals % every == 0 or m.c.frame >= m.cfg.frames)
 
     # ---- the loop --------------------------------------------------------------------------
-    def train(self) -> list[dict]:
+    def train(self) -> list[list[dict]]:
+        """Train (or resume) every member to its frames; returns each member's evaluation rows."""
         try:
-            with DirLock(self.out, "training run"):
-                self.check_config()
+            with contextlib.ExitStack() as stack:
+                for m in self.members:
+                    stack.enter_context(DirLock(m.out, "training run"))
+                for m in self.members:
+                    self.check_config(m)
                 if self.renders and self.cfg.obs == "state" and self.show_progress:  # after any usage error
                     readers = [str(s) for s in self.cfg.specs.values() if "frame" in needs_of(s)]
                     print(f"note: rendering {self.cfg.image_size}x{self.cfg.image_size} frames for "
                           f"{', '.join(readers)} (the agent itself sees the state)", file=sys.stderr)
                 self.resume()
-                with Tracker.open(self.tracking, self.out, self.cfg.to_dict(), self.c) as self.tracker:
-                    return self._train()
-        finally:  # free the GL context now: at interpreter exit its teardown prints EGL errors
-            self.env.close()
+                for m in self.members:
+                    m.tracker = stack.enter_context(Tracker.open(m.tracking, m.out, m.cfg.to_dict(), m.c))
+                return self._train()
+        finally:  # free the GL contexts now: at interpreter exit their teardown prints EGL errors
+            self.close()
 
-    def _train(self) -> list[dict]:
+    def _train(self) -> list[list[dict]]:
         old = signal.signal(signal.SIGINT, self._on_sigint)
-        progress = Progress(self.cfg.frames, self.c.frame, self.show_progress, self.bar, self.label)
+        bars = [Progress(m.cfg.frames, m.c.frame, self.show_progress, self.bar, m.label) for m in self.members]
+        c = self.lead
         try:
             while True:
-                if self.c.frame >= self.c.evals * self.cfg.eval_every_frames or self.c.frame >= self.cfg.frames:
-                    if not self.c.eval_rows or self.c.eval_rows[-1]["frame"] != self.c.frame:
-                        progress.eval(self.evaluate())
+                if c.frame >= c.evals * self.cfg.eval_every_frames or c.frame >= self.cfg.frames:
+                    if not c.eval_rows or c.eval_rows[-1]["frame"] != c.frame:
+                        for bar, row in zip(bars, self.evaluate()):
+                            bar.eval(row)
                     self.checkpoint()
-                if self.c.frame >= self.cfg.frames or self._stop:
+                if c.frame >= self.cfg.frames or self._stop:
                     break
-                start, frame0 = time.perf_counter(), self.c.frame
-                ep, metrics = self.run_episode(episode_seed(self.cfg.seed, 0, self.c.episode), train=True)
-                self.replay.save_episode(self.out / REPLAY, self.c.episode, ep)
-                self.replay.add(ep)
-                self.c.episode += 1
-                elapsed = time.perf_counter() - start
-                self.c.wall_time += elapsed
-                self.c.train_rows.append(self.train_row(ep, metrics, (self.c.frame - frame0) / elapsed))
-                progress.update(self.c.frame)
-                if self.c.frame >= self._ckpt_frame + self.cfg.checkpoint_every_frames:
+                start, frame0 = time.perf_counter(), c.frame
+                seeds = [episode_seed(m.cfg.seed, 0, m.c.episode) for m in self.members]
+                done = self.run_episode(seeds, train=True)
+                elapsed = time.perf_counter() - start  # the group's: each member waited this long
+                for m, bar, (ep, metrics) in zip(self.members, bars, done):
+                    m.replay.save_episode(m.out / REPLAY, m.c.episode, ep)
+                    m.replay.add(ep)
+                    m.c.episode += 1
+                    m.c.wall_time += elapsed
+                    m.c.train_rows.append(self.train_row(m, ep, metrics, (m.c.frame - frame0) / elapsed))
+                    bar.update(m.c.frame)
+                if c.frame >= self.members[0].ckpt_frame + self.cfg.checkpoint_every_frames:
                     self.checkpoint()
         finally:
             signal.signal(signal.SIGINT, old)
-            progress.close()
+            for bar in bars:
+                bar.close()
         if self._stop:
             self.checkpoint()
             raise KeyboardInterrupt
-        return self.c.eval_rows
+        return [m.c.eval_rows for m in self.members]
 
-    def train_row(self, ep: dict, metrics: dict, fps: float) -> dict:
-        reward = float(np.sum(transition_rewards(ep, self.replay.reward)))
-        return {"frame": self.c.frame, "episode": self.c.episode, "success": float(ep["success"].max()),
+    def train_row(self, m: Member, ep: dict, metrics: dict, fps: float) -> dict:
+        reward = float(np.sum(transition_rewards(ep, m.replay.reward)))
+        return {"frame": m.c.frame, "episode": m.c.episode, "success": float(ep["success"].max()),
                 "return": float(ep["env_reward"].sum()), "reward": round(reward, 4),
                 **{k: round(metrics.get(k, float("nan")), 5) for k in ("critic_loss", "q", "prior_gap", "prior_acts")},
                 "fps": round(fps, 1)}  # fmt: skip
@@ -243,47 +309,49 @@ class Trainer:
               file=sys.stderr)
 
     # ---- run directory, checkpoint, resume ----------------------------------------------
-    def check_config(self) -> None:
-        cfg_path = self.out / CONFIG
+    def check_config(self, m: Member) -> None:
+        cfg_path = m.out / CONFIG
         if cfg_path.exists():
             old = TrainConfig.from_dict(json.loads(cfg_path.read_text()))
-            diff = old.differences(self.cfg)
+            diff = old.differences(m.cfg)
             if diff:
-                raise UsageError(f"'{self.out}' holds a run with another config ({'; '.join(diff[:3])}); "
+                raise UsageError(f"'{m.out}' holds a run with another config ({'; '.join(diff[:3])}); "
                                  "use a new --out or the same settings")
-        atomic_write(cfg_path, self.cfg.dumps())
+        atomic_write(cfg_path, m.cfg.dumps())
 
     def checkpoint(self) -> None:
-        self.tracker.send(self.c.eval_rows, self.c.train_rows)  # before the checkpoint that records it as sent
-        state = {
-            "agent": self.agent.state_dict(),
-            "priors": self.priors.state_dict(),
-            "replay_rng": self.replay.rng.bit_generator.state,
-            "replay_episodes": self.replay.num_episodes,
-            "torch_rng": torch.get_rng_state(),
-            "counters": self.c.__dict__,
-        }
-        if torch.cuda.is_available():
-            state["cuda_rng"] = torch.cuda.get_rng_state_all()
-        atomic_write(self.out / CHECKPOINT, lambda tmp: torch.save(state, tmp))
-        self._ckpt_frame = self.c.frame
-        write_csv(self.out / EVAL_CSV, EVAL_FIELDS, self.c.eval_rows)
-        write_csv(self.out / TRAIN_CSV, TRAIN_FIELDS, self.c.train_rows)
+        for i, m in enumerate(self.members):
+            m.tracker.send(m.c.eval_rows, m.c.train_rows)  # before the checkpoint that records it as sent
+            state = {
+                "agent": self.agent.state_dict(i),
+                "priors": m.priors.state_dict(),
+                "replay_rng": m.replay.rng.bit_generator.state,
+                "replay_episodes": m.replay.num_episodes,
+                "torch_rng": self.agent.rng_state(i),
+                "counters": m.c.__dict__,
+            }
+            atomic_write(m.out / CHECKPOINT, lambda tmp, state=state: torch.save(state, tmp))
+            m.ckpt_frame = m.c.frame
+            write_csv(m.out / EVAL_CSV, EVAL_FIELDS, m.c.eval_rows)
+            write_csv(m.out / TRAIN_CSV, TRAIN_FIELDS, m.c.train_rows)
 
     def resume(self) -> None:
-        path = self.out / CHECKPOINT
-        if not path.exists():
-            return
-        state = torch.load(path, weights_only=True, map_location="cpu")
-        self.agent.load_state_dict(state["agent"])
-        self.priors.load_state_dict(state["priors"])
-        self.replay.load_episodes(self.out / REPLAY, state["replay_episodes"])
-        self.replay.rng.bit_generator.state = state["replay_rng"]
-        torch.set_rng_state(state["torch_rng"])
-        if "cuda_rng" in state and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(state["cuda_rng"])
-        self.c = Counters(**state["counters"])
-        self._ckpt_frame = self.c.frame
+        for i, m in enumerate(self.members):
+            path = m.out / CHECKPOINT
+            if not path.exists():
+                continue
+            state = torch.load(path, weights_only=True, map_location="cpu")
+            self.agent.load_state_dict(state["agent"], i)
+            m.priors.load_state_dict(state["priors"])
+            m.replay.load_episodes(m.out / REPLAY, state["replay_episodes"])
+            m.replay.rng.bit_generator.state = state["replay_rng"]
+            self.agent.set_rng_state(state["torch_rng"], i)
+            m.c = Counters(**state["counters"])
+            m.ckpt_frame = m.c.frame
+        at = {(m.c.step, m.c.frame, m.c.episode, m.c.evals) for m in self.members}
+        if len(at) > 1:
+            raise UsageError(f"runs trained as a group must resume from the same point; these are at frames "
+                             f"{', '.join(str(m.c.frame) for m in self.members)} (train them alone)")
 
 
 class Progress:
@@ -325,4 +393,11 @@ def train(cfg: TrainConfig, out: Path, progress: bool = True, bar: bool = True,
           label: str | None = None, tracking: Tracking | None = None) -> list[dict]:  # fmt: skip
     """Train (or resume) the run in `out`; returns its evaluation rows. `tracking`: loggers
     beyond the CSVs (priorzoo.tracking.loggers)."""
-    return Trainer(cfg, out, progress, bar, label, tracking).train()
+    return Trainer([cfg], [out], progress, bar, [label] if label else None, [tracking] if tracking else None).train()[0]
+
+
+def train_group(cfgs: list[TrainConfig], outs: list[Path], progress: bool = True, bar: bool = True,
+                labels: list[str] | None = None, trackings: list[Tracking] | None = None) -> list[list[dict]]:  # fmt: skip
+    """Train (or resume) runs that differ only in their seed side by side in this process (see
+    `Trainer`); returns each run's evaluation rows."""
+    return Trainer(cfgs, outs, progress, bar, labels, trackings).train()

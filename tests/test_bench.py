@@ -244,7 +244,7 @@ def test_unknown_names_are_one_line_errors(suites):
     one_line_error(e, "unknown suite 'fig33'", "did you mean 'fig3'", ", ".join(available_suites()[:3]))
     with pytest.raises(UsageError) as e:
         load_suite("/no/such/suite.toml")
-    one_line_error(e, "/no/such/suite.toml", "accepted: fac")
+    one_line_error(e, "/no/such/suite.toml", f"accepted: {available_suites()[0]}", "fac")
     suite = load_suite(str(suites["tiny"]))
     with pytest.raises(UsageError) as e:
         expand(suite, "papr")

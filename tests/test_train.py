@@ -20,7 +20,7 @@ from priorzoo.errors import UsageError
 from priorzoo.priors import build_prior
 from priorzoo.rundir import CHECKPOINT, episode_seed
 from priorzoo.tasks import get_task
-from priorzoo.trainer import EVAL_FIELDS, TRAIN_FIELDS, Trainer, train
+from priorzoo.trainer import EVAL_FIELDS, TRAIN_FIELDS, train
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -96,7 +96,7 @@ def test_resume_with_other_config_is_usage_error(tiny_run, tmp_path):
     for change, word in ((dict(seed=2), "seed"), (dict(batch_size=64), "batch_size"),
                          (dict(hidden_dim=64), "hidden_dim"), (dict(priors=("policy=expert",)), "policy")):
         with pytest.raises(UsageError) as info:
-            Trainer(tiny_config(**change), run, progress=False).train()
+            train(tiny_config(**change), run, progress=False)
         msg = str(info.value)
         assert word in msg and "\n" not in msg, msg
     assert (run / "config.json").read_text() == before

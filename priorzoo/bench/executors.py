@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing as mp
 import os
@@ -16,6 +17,7 @@ from priorzoo.bench.suite import RunSpec
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError, unknown
 from priorzoo.locks import DirLock
+from priorzoo.rundir import CHECKPOINT
 from priorzoo.tracking.loggers import Tracking
 
 EXECUTORS = ("local", "ray")
@@ -83,32 +85,62 @@ def run_tracking(run: RunSpec, loggers: tuple[str, ...]) -> Tracking:
                     tags=(run.suite, run.task, run.variant, f"seed{run.seed}"), quiet=True)  # fmt: skip
 
 
-def run_one(run: RunSpec, root: Path, threads: int, pins: dict[str, str], cwd: str | None = None,
-            loggers: tuple[str, ...] = ()) -> str | None:  # fmt: skip
-    """Train one run to completion (resuming it if it was started before). Runs in a worker;
-    `pins`: the bench's Hub commits (`pin_hub_sources`); `cwd`: the bench's working directory,
-    against which relative prior sources are resolved; `loggers`: beyond the CSVs. None: not
-    started, the bench was interrupted (a run already queued to this worker when Ctrl-C came).
-    The worker prints no progress of its own: the bench's monitor reads it from the run directory."""
+def run_group(runs: list[RunSpec], root: Path, threads: int, pins: dict[str, str], cwd: str | None = None,
+              loggers: tuple[str, ...] = ()) -> list[str] | None:  # fmt: skip
+    """Train runs that differ only in their seed to completion, side by side in this process
+    (priorzoo.trainer.Trainer; one run is a group of one), resuming those started before. Runs in
+    a worker; `pins`: the bench's Hub commits (`pin_hub_sources`); `cwd`: the bench's working
+    directory, against which relative prior sources are resolved; `loggers`: beyond the CSVs.
+    Returns a line per run; None: not started, the bench was interrupted (a group already queued
+    to this worker when Ctrl-C came). The worker prints no progress of its own: the bench's
+    monitor reads it from the run directories."""
     if _STOP is not None and _STOP.is_set():
         return None
     import torch
 
     from priorzoo.hub import pin_sources
-    from priorzoo.trainer import train
+    from priorzoo.trainer import train_group
 
     if cwd is not None and os.path.isdir(cwd):
         os.chdir(cwd)
     torch.set_num_threads(threads)
-    directory = run.directory(root)
-    directory.mkdir(parents=True, exist_ok=True)
-    # refused here if another trainer holds the directory, before run.json could relabel its results
-    with DirLock(directory, "training run"):
-        pins = {**pins, **started_pins(run, directory)}
-        pin_sources(pins)
-        write_run_meta(run, directory, prior_sources(run, pins))
-    rows = train(run.config, directory, progress=False, label=run.label, tracking=run_tracking(run, loggers))
-    return f"{run.label}: success {rows[-1]['success_rate']:.0%} at frame {rows[-1]['frame']}"
+    directories = [r.directory(root) for r in runs]
+    for run, directory in zip(runs, directories):
+        directory.mkdir(parents=True, exist_ok=True)
+        # refused here if another trainer holds the directory, before run.json could relabel its results
+        with DirLock(directory, "training run"):
+            run_pins = {**pins, **started_pins(run, directory)}
+            pin_sources(run_pins)
+            write_run_meta(run, directory, prior_sources(run, run_pins))
+    results = train_group([r.config for r in runs], directories, progress=False, labels=[r.label for r in runs],
+                          trackings=[run_tracking(r, loggers) for r in runs])  # fmt: skip
+    return [f"{r.label}: success {rows[-1]['success_rate']:.0%} at frame {rows[-1]['frame']}"
+            for r, rows in zip(runs, results)]  # fmt: skip
+
+
+def resume_frame(directory: Path) -> int:
+    """The frame a run resumes from (0: not started)."""
+    import torch
+
+    path = directory / CHECKPOINT
+    if not path.is_file():
+        return 0
+    return int(torch.load(path, weights_only=True, map_location="cpu", mmap=True)["counters"]["frame"])
+
+
+def group_runs(runs: list[RunSpec], root: Path, size: int) -> list[list[RunSpec]]:
+    """Split runs into groups of at most `size` that may train side by side: the same config up to
+    the seed, resuming from the same frame. Order is kept (a group sits where its first run was)."""
+    groups: dict[tuple, list[list[RunSpec]]] = {}
+    order: list[list[RunSpec]] = []
+    for run in runs:
+        key = (dataclasses.replace(run.config, seed=0).dumps(), resume_frame(run.directory(root)))
+        open_groups = groups.setdefault(key, [])
+        if not open_groups or len(open_groups[-1]) >= size:
+            open_groups.append([])
+            order.append(open_groups[-1])
+        open_groups[-1].append(run)
+    return order
 
 
 def threads_per_worker(workers: int) -> int:
@@ -117,15 +149,19 @@ def threads_per_worker(workers: int) -> int:
 
 def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "local",
             address: str | None = None, log: Callable[[str], None] = print, loggers: tuple[str, ...] = (),
-            live: bool = False) -> int:  # fmt: skip
+            live: bool = False, group: int = 1) -> int:  # fmt: skip
     """Run every unfinished run; returns how many failed. results.csv is refreshed as runs end.
-    `live`: a live table of the runs (priorzoo.bench.monitor); else plain lines through `log`."""
+    `live`: a live table of the runs (priorzoo.bench.monitor); else plain lines through `log`.
+    `group`: at most this many runs that differ only in their seed train side by side in one
+    worker (priorzoo.trainer.Trainer)."""
     if executor not in EXECUTORS:
         raise unknown("executor", executor, EXECUTORS)
     root = writable_dir(Path(root), "bench directory").resolve()  # Ray workers need not share our cwd
     todo = [r for r in runs if not is_finished(r, r.directory(root))]
+    groups = group_runs(todo, root, group)
     log(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {len(todo)} to run "
-        f"({executor}, {workers} worker(s) x {threads_per_worker(workers)} thread(s))")  # fmt: skip
+        f"({executor}, {workers} worker(s) x {threads_per_worker(workers)} thread(s)"
+        + (f", {len(groups)} group(s) of up to {group} seeds" if group > 1 else "") + ")")  # fmt: skip
     write_results(root, runs)  # from the start: results.csv is there, and it is this command's
     if not todo:
         return 0
@@ -134,42 +170,52 @@ def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "loca
         log(f"{text} -> commit {sha} (the runs this bench starts load it; a resumed run keeps its own)")
     run_all = _run_ray if executor == "ray" else _run_local
     with BenchMonitor(todo, root, live, log) as monitor:
-        return run_all(todo, runs, root, workers, address, monitor, pins, tuple(loggers))
+        return run_all(groups, runs, root, workers, address, monitor, pins, tuple(loggers))
 
 
-def _run_local(todo, runs, root, workers, address, monitor, pins, loggers) -> int:
-    failed, done, start = 0, 0, time.time()
+class _Tally:
+    """Counts finished runs and reports each group's result through the monitor."""
+
+    def __init__(self, todo: int, runs: list[RunSpec], root: Path, monitor: BenchMonitor) -> None:
+        self.todo, self.runs, self.root, self.monitor = todo, runs, root, monitor
+        self.done, self.failed, self.start = 0, 0, time.time()
+
+    def group_done(self, group: list[RunSpec], result: Callable[[], list[str]]) -> None:
+        try:
+            lines, ok = result(), True
+        except UsageError as e:  # e.g. another trainer holds a run's directory
+            lines, ok = [f"{r.label}: FAILED ({e})" for r in group], False
+        except Exception as e:  # a run's bug must not cost the others their results
+            first = str(e).splitlines()[0] if str(e) else ""
+            lines, ok = [f"{r.label}: FAILED ({type(e).__name__}: {first})" for r in group], False
+        write_results(self.root, self.runs)
+        for run, line in zip(group, lines):
+            self.done += 1
+            self.failed += not ok
+            self.monitor.finished(run, ok)
+            self.monitor.log(f"[{self.done}/{self.todo}] {line}  ({time.time() - self.start:.0f}s)")
+
+
+def _run_local(groups, runs, root, workers, address, monitor, pins, loggers) -> int:
+    tally = _Tally(sum(map(len, groups)), runs, root, monitor)
     threads = threads_per_worker(workers)
     context = mp.get_context("spawn")
     stop = context.Event()
     with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=(stop,)) as pool:
-        pending = {pool.submit(run_one, r, root, threads, pins, loggers=loggers): r for r in todo}
+        pending = {pool.submit(run_group, g, root, threads, pins, loggers=loggers): g for g in groups}
         try:
             while pending:
                 finished, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
                 monitor.poll()
                 for fut in finished:
-                    run = pending.pop(fut)
-                    done += 1
-                    ok = False
-                    try:
-                        msg, ok = fut.result(), True
-                    except UsageError as e:  # e.g. another trainer holds this run's directory
-                        failed += 1
-                        msg = f"{run.label}: FAILED ({e})"
-                    except Exception as e:  # a run's bug must not cost the others their results
-                        failed += 1
-                        msg = f"{run.label}: FAILED ({type(e).__name__}: {e})"
-                    write_results(root, runs)
-                    monitor.finished(run, ok)
-                    monitor.log(f"[{done}/{len(todo)}] {msg}  ({time.time() - start:.0f}s)")
+                    tally.group_done(pending.pop(fut), fut.result)
         except KeyboardInterrupt:
             monitor.log("interrupted: workers checkpoint their current episode; re-run the same command to resume")
-            stop.set()  # runs already queued to a worker return at once instead of starting
+            stop.set()  # groups already queued to a worker return at once instead of starting
             pool.shutdown(wait=True, cancel_futures=True)
             write_results(root, runs)
             raise
-    return failed
+    return tally.failed
 
 
 def ray_runtime_env() -> dict:
@@ -182,30 +228,19 @@ def ray_runtime_env() -> dict:
                          "PYTHONPATH": f"{checkout}{os.pathsep}${{PYTHONPATH}}"}}  # fmt: skip
 
 
-def _run_ray(todo, runs, root, workers, address, monitor, pins, loggers) -> int:
+def _run_ray(groups, runs, root, workers, address, monitor, pins, loggers) -> int:
     try:
         import ray
     except ImportError:
         raise UsageError("--executor ray needs the 'ray' extra: pip install 'priorzoo[ray]'") from None
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False, runtime_env=ray_runtime_env())
     threads = threads_per_worker(workers) if address is None else 1
-    remote = ray.remote(num_cpus=threads)(run_one)
-    pending = {remote.remote(r, root, threads, pins, os.getcwd(), loggers): r for r in todo}
-    failed, done = 0, 0
+    remote = ray.remote(num_cpus=threads)(run_group)
+    pending = {remote.remote(g, root, threads, pins, os.getcwd(), loggers): g for g in groups}
+    tally = _Tally(sum(map(len, groups)), runs, root, monitor)
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1, timeout=POLL_S)
         monitor.poll()
-        if not ready:
-            continue
-        run = pending.pop(ready[0])
-        done += 1
-        ok = False
-        try:
-            msg, ok = ray.get(ready[0]), True
-        except Exception as e:
-            failed += 1
-            msg = f"{run.label}: FAILED ({type(e).__name__}: {str(e).splitlines()[0]})"
-        write_results(root, runs)
-        monitor.finished(run, ok)
-        monitor.log(f"[{done}/{len(todo)}] {msg}")
-    return failed
+        if ready:
+            tally.group_done(pending.pop(ready[0]), lambda ref=ready[0]: ray.get(ref))
+    return tally.failed

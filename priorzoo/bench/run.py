@@ -14,22 +14,29 @@ from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError, unknown
 from priorzoo.locks import DirLock
 
+# Seeds side by side per worker on a CPU: 1.15x finished runs per hour in fp32, 1.5x with --bf16
+# (benchmarks/bench_throughput.py, reports/throughput.md); a suite's 3 seeds make one group.
+GROUP_CPU = 3
+
 
 def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[str, ...] = (),
               tasks: tuple[str, ...] | None = None, variants: tuple[str, ...] | None = None,
               seeds: int | None = None, frames: int | None = None, obs: str | None = None,
               scale: str | None = None, workers: int = 2, executor: str = "local", address: str | None = None,
               dry_run: bool = False, loggers: tuple[str, ...] = (), video_every: int | None = None,
-              live: bool = False, log: Callable[[str], None] = print) -> Path | None:  # fmt: skip
+              live: bool = False, group: int | None = None, log: Callable[[str], None] = print) -> Path | None:  # fmt: skip
     """Run (or resume) a suite into `out`; returns its results.csv (None for a dry run). Raises
     UsageError when runs failed, after everything else is written. `loggers`: tensorboard, wandb
-    (priorzoo.tracking); `live`: a live table instead of one line per evaluation."""
+    (priorzoo.tracking); `live`: a live table instead of one line per evaluation; `group`: up to
+    this many seeds of one configuration train side by side in one worker (default: `GROUP_CPU`
+    without a GPU, else 1)."""
     import torch
 
     if executor not in EXECUTORS:  # before --out is created
         raise unknown("executor", executor, EXECUTORS)
     s = load_suite(suite or DEFAULT_SUITE)
     scale = scale or ("paper" if torch.cuda.is_available() else "cpu")
+    group = group or (1 if torch.cuda.is_available() else GROUP_CPU)
     runs = expand(s, scale, tuple(priors), tasks, seeds, frames, obs, variants, video_every)
     out = Path(out) if out is not None else Path("runs") / "bench" / f"{s.name}-{scale}"
     hw = f"GPU {torch.cuda.get_device_name()}" if torch.cuda.is_available() else f"{os.cpu_count()} CPU cores, no GPU"
@@ -40,7 +47,7 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
         return None
     writable_dir(out, "bench directory")
     with DirLock(out, "bench"):
-        failed = execute(runs, out, workers, executor, address, log=log, loggers=loggers, live=live)
+        failed = execute(runs, out, workers, executor, address, log=log, loggers=loggers, live=live, group=group)
         results = write_results(out, runs)
         log(f"results: {results}")
         for task in sorted({r.task for r in runs}):  # the suite's lines and every policy prior used
