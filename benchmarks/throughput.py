@@ -13,6 +13,15 @@ Prints, all measured in this one process (so the ratios share the machine's load
   3. pixel DrQ-v2 updates/s at batch 256, fp32 and bf16 weights (channels_last), and env
      frames/s with 84x84 rendering.
 Requires the `baselines` extra (stable-baselines3) for part 1's comparison.
+
+    python benchmarks/throughput.py --drqv2 PATH [--threads 2] [--rounds 5]
+
+instead times the pixel update against facebookresearch/drqv2's own `DrQV2Agent.update`, read at
+run time from PATH (a checkout of that repository: its drqv2.py and utils.py; hydra and
+omegaconf, which those import but the update never uses, are stubbed when not installed):
+batch 256, the same hyperparameters, the three updates alternated in one process so that they
+share the machine's load. Prints our fp32 and bf16 updates' speed as ratios to the reference's
+fp32, and a profile of where our fp32 update's time goes.
 """
 
 from __future__ import annotations
@@ -129,12 +138,9 @@ def matmul_share(tr: Trainer, updates: int = 50) -> float:
 
 def pixel_costs() -> dict[str, float]:
     out = {}
+    batch = pixel_batch(1)
     for bf16 in (False, True):
         agent = DrQV2Agent(AgentConfig(obs="pixels", bf16=bf16), (9, 84, 84))
-        batch = {"obs": torch.randint(0, 255, (1, 256, 9, 84, 84), dtype=torch.uint8),
-                 "next_obs": torch.randint(0, 255, (1, 256, 9, 84, 84), dtype=torch.uint8),
-                 "action": torch.rand(1, 256, 4) * 2 - 1, "reward": torch.rand(1, 256, 1),
-                 "discount": torch.full((1, 256, 1), 0.97), "prior_action": torch.zeros(1, 256, 4)}  # fmt: skip
         agent.update(batch, 10**6)
         out[f"pixel update b256 {'bf16 weights' if bf16 else 'fp32'} (updates/s)"] = 1 / per_call(
             lambda: agent.update(batch, 10**6), 5)
@@ -151,13 +157,80 @@ def pixel_costs() -> dict[str, float]:
     return out
 
 
+def pixel_batch(members: int | None = None) -> dict[str, torch.Tensor]:
+    """A batch of 256 stacked 84x84 frames; (1, 256, ...) for our agent, (256, ...) otherwise."""
+    g = torch.Generator().manual_seed(0)
+    lead = (members,) if members else ()
+    return {"obs": torch.randint(0, 255, (*lead, 256, 9, 84, 84), dtype=torch.uint8, generator=g),
+            "action": torch.rand(*lead, 256, 4, generator=g) * 2 - 1, "reward": torch.rand(*lead, 256, 1, generator=g),
+            "discount": torch.full((*lead, 256, 1), 0.99**3),
+            "next_obs": torch.randint(0, 255, (*lead, 256, 9, 84, 84), dtype=torch.uint8, generator=g),
+            "prior_action": torch.zeros(*lead, 256, 4)}  # fmt: skip
+
+
+def reference_agent(path: Path):
+    """facebookresearch/drqv2's DrQV2Agent from a checkout, with DrQ-v2's pixel hyperparameters."""
+    import sys
+    import types
+
+    for name in ("hydra", "omegaconf"):  # imported at module level, unused by the agent
+        try:
+            __import__(name)
+        except ImportError:
+            stub = types.ModuleType(name)
+            stub.OmegaConf = None
+            sys.modules[name] = stub
+    sys.path.insert(0, str(path))
+    import drqv2 as reference  # noqa: PLC0415  (the checkout's module, found through sys.path)
+
+    return reference.DrQV2Agent((9, 84, 84), (4,), "cpu", lr=1e-4, feature_dim=50, hidden_dim=1024,
+                                critic_target_tau=0.01, num_expl_steps=2000, update_every_steps=2,
+                                stddev_schedule="linear(1.0,0.1,100000)", stddev_clip=0.3, use_tb=False)  # fmt: skip
+
+
+def compare_with_reference(path: Path, rounds: int) -> None:
+    import itertools
+    import statistics
+
+    theirs = reference_agent(path)
+    ours = {bf16: DrQV2Agent(AgentConfig(obs="pixels", bf16=bf16), (9, 84, 84)) for bf16 in (False, True)}
+    ours_batch = pixel_batch(1)
+    b = pixel_batch()
+    their_batches = itertools.repeat(tuple(b[k].numpy() for k in ("obs", "action", "reward", "discount", "next_obs")))
+    runs = {"reference fp32": lambda: theirs.update(their_batches, 10**6),
+            "priorzoo fp32": lambda: ours[False].update(ours_batch, 10**6),
+            "priorzoo bf16 + channels_last": lambda: ours[True].update(ours_batch, 10**6)}
+    for fn in runs.values():  # warm-up: allocator, oneDNN kernels
+        fn()
+    times = {name: [] for name in runs}
+    for _ in range(rounds):  # alternated, so that the three share the machine's load
+        for name, fn in runs.items():
+            times[name].append(per_call(fn, 2))
+    ref = statistics.median(times["reference fp32"])
+    print(f"pixel update, batch 256, {torch.get_num_threads()} thread(s), median of {rounds} rounds x 2 updates")
+    for name, t in times.items():
+        med = statistics.median(t)
+        print(f"   {name:<32} {med:7.3f} s/update   {ref / med:5.2f}x the reference's fp32")
+    from torch.profiler import profile
+
+    with profile() as prof:
+        ours[False].update(ours_batch, 10**6)
+    print("\nwhere priorzoo's fp32 update spends its time (top 12 by self CPU time):")
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=12))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=6000)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--skip-pixels", action="store_true")
+    ap.add_argument("--drqv2", type=Path, default=None, help="a checkout of facebookresearch/drqv2: compare the update")
+    ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.drqv2 is not None:
+        compare_with_reference(args.drqv2, args.rounds)
+        return
     print(f"torch {torch.__version__}, {args.threads} thread(s), task {TASK}")
 
     state_priors = ("policy=discretized-50", "value=none", "success=env")

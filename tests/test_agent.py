@@ -104,11 +104,12 @@ def test_update_moves_only_what_it_should():
             torch.testing.assert_close(new_targ[k], targ[k] + 0.01 * (new_crit[k] - targ[k]))
 
 
-def test_state_dict_round_trip():
-    a = state_agent(seed=0)
+@pytest.mark.parametrize("bf16", [False, True], ids=["fp32", "bf16"])
+def test_state_dict_round_trip(bf16):
+    a = state_agent(seed=0, bf16=bf16)
     for i in range(3):
         a.update(state_batch(seed=i), step=i)
-    b = state_agent(seed=1)
+    b = state_agent(seed=1, bf16=bf16)
     obs = np.random.default_rng(0).normal(size=39).astype(np.float32)
     assert not np.array_equal(act(a, obs, 0, eval_mode=True)[0], act(b, obs, 0, eval_mode=True)[0])
     b.load_state_dict(copy.deepcopy(a.state_dict()))

@@ -83,10 +83,10 @@ class Encoder(nn.Module):
     def __init__(self, members: int, in_channels: int, image_size: int = 84) -> None:
         super().__init__()
         self.convnet = nn.Sequential(
-            group.Conv2d(members, in_channels, 32, 3, stride=2), nn.ReLU(),
-            group.Conv2d(members, 32, 32, 3), nn.ReLU(),
-            group.Conv2d(members, 32, 32, 3), nn.ReLU(),
-            group.Conv2d(members, 32, 32, 3), nn.ReLU(),
+            group.Conv2d(members, in_channels, 32, 3, stride=2), nn.ReLU(inplace=True),
+            group.Conv2d(members, 32, 32, 3), nn.ReLU(inplace=True),
+            group.Conv2d(members, 32, 32, 3), nn.ReLU(inplace=True),
+            group.Conv2d(members, 32, 32, 3), nn.ReLU(inplace=True),
         )  # fmt: skip
         side = (image_size - 3) // 2 + 1 - 6
         self.repr_dim = 32 * side * side

@@ -166,8 +166,9 @@ class Bf16Weights:
             m.low = (self.lows[2 * i], self.lows[2 * i + 1])
 
     def refresh(self) -> None:
-        with torch.no_grad():
-            torch._foreach_copy_(self.lows, self.masters)
+        if self.lows:  # a module without Linear / Conv2d layers (the state agent's encoder) has none
+            with torch.no_grad():
+                torch._foreach_copy_(self.lows, self.masters)
 
     def backward(self) -> None:
         """Move the bf16 copies' gradients onto the fp32 weights (call after loss.backward())."""
