@@ -14,7 +14,7 @@ from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError, unknown
 from priorzoo.locks import DirLock
 
-# Seeds side by side per worker on a CPU: 1.15x finished runs per hour in fp32, 1.5x with --bf16
+# Seeds side by side per worker on a CPU: 1.17x finished runs per hour in fp32, 1.5x with --bf16
 # (benchmarks/bench_throughput.py, reports/throughput.md); a suite's 3 seeds make one group.
 GROUP_CPU = 3
 
