@@ -112,8 +112,15 @@ def run_group(runs: list[RunSpec], root: Path, threads: int, pins: dict[str, str
             run_pins = {**pins, **started_pins(run, directory)}
             pin_sources(run_pins)
             write_run_meta(run, directory, prior_sources(run, run_pins))
-    results = train_group([r.config for r in runs], directories, progress=False, labels=[r.label for r in runs],
-                          trackings=[run_tracking(r, loggers) for r in runs])  # fmt: skip
+    try:
+        results = train_group([r.config for r in runs], directories, progress=False,
+                              labels=[r.label for r in runs], trackings=[run_tracking(r, loggers) for r in runs])  # fmt: skip
+    except KeyboardInterrupt:
+        # Ctrl-C reached this worker too: the groups queued to it must not start, even when it
+        # finishes its episode before the bench's process gets to set the event (a loaded machine)
+        if _STOP is not None:
+            _STOP.set()
+        raise
     return [f"{r.label}: success {rows[-1]['success_rate']:.0%} at frame {rows[-1]['frame']}"
             for r, rows in zip(runs, results)]  # fmt: skip
 
