@@ -4,8 +4,10 @@ A run alone is a group of one. Every weight is stored as (G, *shape of the plain
 weight) and every activation as (G, B, ...). Member i's numbers never meet another member's: its
 matmul is slice i of one batched matmul (bit-identical to that slice computed alone: checked in
 tests/test_group.py), its normalisations and losses reduce over its own batch only, and its
-random numbers come from its own generator. So a seed trained in a group gives the same results
-as the same seed trained alone, and a run directory does not know how it was trained:
+random numbers come from its own generator. So a seed trained in a group gives the results of
+the same seed trained alone up to float rounding (a reduction over a (G, B) tensor may add in
+another order than over (1, B): weights agree to ~1e-7 after a few updates), and a run directory
+does not know how it was trained:
 `member_state(module, i)` reads member i out in the layout of the plain layers (nn.Linear's
 (out, in) weight, nn.LayerNorm's (F,) affine, nn.Conv2d's (out, in, k, k) kernel), so one
 checkpoint format serves both.
