@@ -110,7 +110,8 @@ class SACAgent:
                                   for r in self.rngs])  # fmt: skip
             return action.cpu().numpy(), never
         obs = torch.as_tensor(obs, device=self.device).float().unsqueeze(1)
-        noise = self.normal(1, self.action_dim) if not eval_mode else torch.zeros(self.members, 1, self.action_dim)
+        noise = torch.zeros(self.members, 1, self.action_dim, device=self.device) if eval_mode \
+            else self.normal(1, self.action_dim)  # fmt: skip
         action, _, mean = self.actor(obs, noise)
         return (mean if eval_mode else action)[:, 0].cpu().numpy(), never
 

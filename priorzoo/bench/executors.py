@@ -138,6 +138,8 @@ def resume_frame(directory: Path) -> int:
 def group_runs(runs: list[RunSpec], root: Path, size: int) -> list[list[RunSpec]]:
     """Split runs into groups of at most `size` that may train side by side: the same config up to
     the seed, resuming from the same frame. Order is kept (a group sits where its first run was)."""
+    if size == 1:  # no checkpoint needs reading to know that every run trains alone
+        return [[run] for run in runs]
     groups: dict[tuple, list[list[RunSpec]]] = {}
     order: list[list[RunSpec]] = []
     for run in runs:

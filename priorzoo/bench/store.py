@@ -111,8 +111,6 @@ def filmed_runs(folder: Path, table: pd.DataFrame) -> pd.DataFrame:
 def finished_rows(table: pd.DataFrame, folder: Path) -> pd.DataFrame:
     """The rows of the runs that reached the frames their config.json asks for (a run still in
     progress would pull its variant's seed mean down at the frames it has not reached yet)."""
-    from priorzoo.bench.suite import run_directory
-
     keep = []
     for key, rows in table.groupby(["suite", "task", "variant", "seed", "run_id"], sort=False):
         config = run_directory(folder, *key) / CONFIG
