@@ -17,7 +17,6 @@ each way's wall time and finished runs per hour; the last line is their ratio,
 from __future__ import annotations
 
 import argparse
-import os
 import platform
 import shutil
 import tempfile
@@ -28,6 +27,7 @@ import torch
 
 from priorzoo.bench.executors import execute
 from priorzoo.bench.suite import Scale, Suite, Variant, expand
+from priorzoo.machine import usable_cpus
 
 PRIORS = {"state": ("policy=discretized-50", "value=goal-distance", "success=env"), "default": ()}
 
@@ -59,7 +59,7 @@ def main() -> None:
     args = ap.parse_args()
     tasks = args.tasks.split(",")
     out = args.out or Path(tempfile.mkdtemp(prefix="priorzoo-throughput-"))
-    print(f"torch {torch.__version__}, {os.cpu_count()} CPU core(s) ({platform.processor() or platform.machine()}); "
+    print(f"torch {torch.__version__}, {usable_cpus()} CPU core(s) ({platform.processor() or platform.machine()}); "
           f"{len(tasks)} task(s) x {args.seeds} seed(s) x {args.frames} frames, priors '{args.priors}', "
           f"{args.workers} worker(s)", flush=True)  # fmt: skip
     ways = {"old": (False, 1), "new": (args.bf16, args.group)}

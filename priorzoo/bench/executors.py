@@ -17,6 +17,7 @@ from priorzoo.bench.suite import RunSpec
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError, unknown
 from priorzoo.locks import DirLock
+from priorzoo.machine import usable_cpus
 from priorzoo.rundir import CHECKPOINT
 from priorzoo.tracking.loggers import Tracking
 
@@ -153,7 +154,7 @@ def group_runs(runs: list[RunSpec], root: Path, size: int) -> list[list[RunSpec]
 
 
 def threads_per_worker(workers: int) -> int:
-    return max(1, (os.cpu_count() or 1) // workers)
+    return max(1, usable_cpus() // workers)
 
 
 def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "local",

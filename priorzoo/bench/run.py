@@ -13,6 +13,7 @@ from priorzoo.bench.suite import DEFAULT_SUITE, expand, load_suite
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError, unknown
 from priorzoo.locks import DirLock
+from priorzoo.machine import usable_cpus
 
 # Seeds side by side per worker on a CPU: 1.17x finished runs per hour in fp32, 1.5x with --bf16
 # (benchmarks/bench_throughput.py, reports/throughput.md); a suite's 3 seeds make one group.
@@ -39,7 +40,7 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
     group = group or (1 if torch.cuda.is_available() else GROUP_CPU)
     runs = expand(s, scale, tuple(priors), tasks, seeds, frames, obs, variants, video_every)
     out = Path(out) if out is not None else Path("runs") / "bench" / f"{s.name}-{scale}"
-    hw = f"GPU {torch.cuda.get_device_name()}" if torch.cuda.is_available() else f"{os.cpu_count()} CPU cores, no GPU"
+    hw = f"GPU {torch.cuda.get_device_name()}" if torch.cuda.is_available() else f"{usable_cpus()} CPU cores, no GPU"
     log(f"suite {s.name} ({s.description}); scale {scale} ({hw}); {len(runs)} runs -> {out}")
     if dry_run:
         for r in runs:

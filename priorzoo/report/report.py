@@ -34,6 +34,7 @@ import pandas as pd
 
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError
+from priorzoo.machine import usable_cpus
 from priorzoo.paths import SOURCE_ROOT
 from priorzoo.report.figures import plot_curves, save_figure, validate_prior_lines, variant_colors
 from priorzoo.report.stats import (
@@ -118,11 +119,7 @@ def collect_meta(command: str) -> dict:
     """Provenance for the report: command, commit (see `code_commit`), hardware (CPU model and
     cores, GPU if torch sees one), date (UTC), python, torch, numpy and platform."""
     commit = code_commit()
-    try:
-        avail = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        avail = os.cpu_count() or 0
-    hardware = f"CPU: {_cpu_model()}, {avail} cores available ({os.cpu_count()} online)"
+    hardware = f"CPU: {_cpu_model()}, {usable_cpus()} cores available ({os.cpu_count()} online)"
     torch_version = "not installed"
     try:
         import torch
