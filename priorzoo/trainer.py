@@ -17,6 +17,7 @@ import json
 import signal
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -81,7 +82,8 @@ class Trainer:
     seeds")."""
 
     def __init__(self, cfgs: list[TrainConfig], outs: list[Path], progress: bool = True, bar: bool = True,
-                 labels: list[str] | None = None, trackings: list[Tracking] | None = None) -> None:  # fmt: skip
+                 labels: list[str] | None = None, trackings: list[Tracking] | None = None,
+                 stop: Callable[[], bool] | None = None) -> None:  # fmt: skip
         if len(cfgs) != len(outs) or not cfgs:
             raise ValueError("a group needs one run directory per config, and at least one")
         self.cfg = cfg = cfgs[0]  # what the members share
@@ -112,6 +114,8 @@ class Trainer:
         self.agent: Agent = make_agent(get_method(cfg.method).agent, cfg.agent, obs_shape(cfg), ACTION_DIM,
                                        seeds=tuple(c.seed for c in cfgs))  # fmt: skip
         self._stop = 0  # SIGINTs received
+        # asked from outside to stop as a SIGINT would (a bench whose own process got the signal)
+        self._stop_requested = stop or (lambda: False)
 
     @property
     def lead(self) -> Counters:
@@ -270,6 +274,8 @@ class Trainer:
                         for bar, row in zip(bars, self.evaluate()):
                             bar.eval(row)
                     self.checkpoint()
+                if not self._stop and self._stop_requested():
+                    self._stop = 1
                 if c.frame >= self.cfg.frames or self._stop:
                     break
                 start, frame0 = time.perf_counter(), c.frame
@@ -397,7 +403,9 @@ def train(cfg: TrainConfig, out: Path, progress: bool = True, bar: bool = True,
 
 
 def train_group(cfgs: list[TrainConfig], outs: list[Path], progress: bool = True, bar: bool = True,
-                labels: list[str] | None = None, trackings: list[Tracking] | None = None) -> list[list[dict]]:  # fmt: skip
+                labels: list[str] | None = None, trackings: list[Tracking] | None = None,
+                stop: Callable[[], bool] | None = None) -> list[list[dict]]:  # fmt: skip
     """Train (or resume) runs that differ only in their seed side by side in this process (see
-    `Trainer`); returns each run's evaluation rows."""
-    return Trainer(cfgs, outs, progress, bar, labels, trackings).train()
+    `Trainer`); returns each run's evaluation rows. `stop`: polled after every episode; once true
+    the group checkpoints and raises KeyboardInterrupt, as on Ctrl-C."""
+    return Trainer(cfgs, outs, progress, bar, labels, trackings, stop).train()

@@ -26,6 +26,7 @@ from priorzoo.bench.store import RESULT_COLUMNS, collect, is_finished, write_ben
 from priorzoo.bench.suite import SCALES, available_suites, expand, load_suite
 from priorzoo.errors import UsageError
 from priorzoo.methods import PRESETS
+from priorzoo.rundir import CHECKPOINT
 from priorzoo.tasks import PAPER_TASKS
 
 FRAMES, EVAL_EVERY = 1000, 500
@@ -569,6 +570,30 @@ def test_ctrl_c_stops_the_bench_and_starts_no_queued_run(suites, tmp_path):
     res = run_cli(*args, timeout=300)
     assert res.returncode == 0 and "3 runs, 0 already finished, 3 to run" in res.stdout, res.stdout + res.stderr[-2000:]
     assert all(is_finished(r, r.directory(out)) for r in expand(load_suite(str(suites["tiny"])), "cpu"))
+
+
+def test_sigint_to_the_bench_process_alone_stops_its_worker(suites, tmp_path):
+    """`kill -INT PID` of the bench (a scheduler, a script) reaches no worker: the bench tells
+    them, and the training run checkpoints after its episode instead of running to its end."""
+    out, frames = tmp_path / "bench", 6 * FRAMES  # 12 episodes: far from done when the signal comes
+    args = ["bench", str(suites["tiny"]), "--out", str(out), "--workers", "1", "--scale", "cpu",
+            "--frames", str(frames), "--video-every", "0"]  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-m", "priorzoo.cli", *args], cwd=ROOT, env=subprocess_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    try:
+        deadline = time.time() + 180
+        while not any(last_eval(d) > 0 for d in run_dirs(out)):
+            assert proc.poll() is None and time.time() < deadline, proc.stderr.read()[-2000:] if proc.poll() else "too slow"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "Traceback" not in stderr, stderr[-2000:]
+    (started,) = [d for d in run_dirs(out) if (d / "train.csv").exists()]
+    reached = int(pd.read_csv(started / "train.csv").frame.max())
+    assert reached < frames and (started / CHECKPOINT).exists(), f"trained to {reached} of {frames} frames"
 
 
 def test_two_trainers_on_one_run_dir(suites, tmp_path):

@@ -114,8 +114,10 @@ def run_group(runs: list[RunSpec], root: Path, threads: int, pins: dict[str, str
             pin_sources(run_pins)
             write_run_meta(run, directory, prior_sources(run, run_pins))
     try:
+        # `stop`: the bench's own process may be the only one signalled (`kill -INT PID`, a scheduler)
         results = train_group([r.config for r in runs], directories, progress=False,
-                              labels=[r.label for r in runs], trackings=[run_tracking(r, loggers) for r in runs])  # fmt: skip
+                              labels=[r.label for r in runs], trackings=[run_tracking(r, loggers) for r in runs],
+                              stop=_STOP.is_set if _STOP is not None else None)  # fmt: skip
     except KeyboardInterrupt:
         # Ctrl-C reached this worker too: the groups queued to it must not start, even when it
         # finishes its episode before the bench's process gets to set the event (a loaded machine)
