@@ -54,9 +54,11 @@ def stack_indices(k: np.ndarray, frame_stack: int) -> np.ndarray:
     return np.maximum(k[..., None] + np.arange(1 - frame_stack, 1), 0)
 
 
-def stacked_frames(frames: np.ndarray, k: np.ndarray, frame_stack: int) -> np.ndarray:
-    """frames (..., T+1, 3, H, W) at positions k -> (..., 3*frame_stack, H, W)."""
-    picked = np.take_along_axis(frames, stack_indices(k, frame_stack)[..., None, None, None], axis=-4)
+def stacked_frames(frames: np.ndarray, ep: np.ndarray, k: np.ndarray, frame_stack: int) -> np.ndarray:
+    """Frames (E, T+1, 3, H, W) of episodes ep at positions k -> (..., 3*frame_stack, H, W).
+    Indexes the stacked frames directly: taking whole episodes first copied a batch's episodes
+    (87 MB at batch 64, 84 px) to keep 1.5% of them, a fifth of a small pixel update's time."""
+    picked = frames[ep[..., None], stack_indices(k, frame_stack)]
     return picked.reshape(*picked.shape[:-4], -1, *picked.shape[-2:])
 
 
@@ -93,7 +95,7 @@ class Replay:
 
     def obs_at(self, ep: np.ndarray, k: np.ndarray) -> np.ndarray:
         if self.obs_key == "frame":
-            return stacked_frames(self.data["frame"][ep], k, self.frame_stack)
+            return stacked_frames(self.data["frame"], ep, k, self.frame_stack)
         return self.data[self.obs_key][ep, k]
 
     def sample(self, batch_size: int) -> dict[str, torch.Tensor]:

@@ -120,15 +120,16 @@ def test_stack_indices_and_frames():
         frames[i] = i * 10 + np.arange(3)[:, None, None]  # channel c of frame i holds 10 i + c
     want = {0: [0, 0, 0], 1: [0, 0, 1], 4: [2, 3, 4], T: [T - 2, T - 1, T]}
     for k, idx in want.items():  # one episode, one position
-        out = stacked_frames(frames, np.array(k), 3)
+        out = stacked_frames(frames[None], np.array(0), np.array(k), 3)
         assert out.shape == (9, 2, 2) and out.dtype == np.uint8
         np.testing.assert_array_equal(out, np.concatenate([frames[j] for j in idx]))
-    # batched over episodes: frames (B, T+1, 3, H, W) with one k per episode
+    # batched: frames (E, T+1, 3, H, W), one (episode, k) per sample, an episode drawn twice
     two = np.stack([frames, frames + 100])
-    out = stacked_frames(two, np.array([0, 2]), 2)
-    assert out.shape == (2, 6, 2, 2)
-    np.testing.assert_array_equal(out[0], np.concatenate([frames[0], frames[0]]))
-    np.testing.assert_array_equal(out[1], np.concatenate([frames[1], frames[2]]) + 100)
+    out = stacked_frames(two, np.array([1, 0, 1]), np.array([0, 2, 3]), 2)
+    assert out.shape == (3, 6, 2, 2)
+    np.testing.assert_array_equal(out[0], np.concatenate([frames[0], frames[0]]) + 100)
+    np.testing.assert_array_equal(out[1], np.concatenate([frames[1], frames[2]]))
+    np.testing.assert_array_equal(out[2], np.concatenate([frames[2], frames[3]]) + 100)
 
 
 def test_replay_pixels_stacks_like_the_trainer_acts():
