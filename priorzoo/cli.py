@@ -185,6 +185,10 @@ def bench(
     executor: Annotated[str, typer.Option(help="local (process pool) or ray")] = "local",
     address: Annotated[Optional[str], typer.Option(help="Ray cluster address (default: a local Ray)")] = None,
     out: Annotated[Optional[Path], typer.Option(help="results directory (re-running resumes it)")] = None,
+    reuse: Annotated[Optional[list[Path]], typer.Option(metavar="DIR",
+                                                        help="copy the finished runs of the same configuration "
+                                                             "from another bench directory instead of training "
+                                                             "them again (searched recursively); repeatable")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="list the runs and exit")] = False,
     logger: LoggerOpt = None,
     video_every: Annotated[Optional[int], typer.Option(metavar="N", help=VIDEO_HELP + " (default: the suite's, else 1)",
@@ -196,7 +200,7 @@ def bench(
 
     run_bench(suite, out, tuple(prior or ()), _names(tasks), _names(variants), seeds, frames, obs, scale, workers,
               executor, address, dry_run, loggers=tuple(logger or ()), video_every=video_every,
-              live=sys.stdout.isatty(), group=group)  # fmt: skip
+              live=sys.stdout.isatty(), group=group, reuse=tuple(reuse or ()))  # fmt: skip
 
 
 def _names(text: str | None) -> tuple[str, ...] | None:

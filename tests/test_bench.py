@@ -119,12 +119,14 @@ def test_shipped_suite_expands(name, scale):
     suite = load_suite(name)
     sc = suite.scales[scale]
     runs = expand(suite, scale)
-    seeds = [min(sc.seeds, v.seeds or sc.seeds) for v in suite.variants]  # a variant may cap its seeds
-    assert len(runs) == len(sc.tasks) * sum(seeds) > 0
+    variants = {v.name: v for v in suite.variants}
+    # a variant may cap its seeds and run on some of the tasks only
+    assert len(runs) == sum(min(sc.seeds, v.seeds or sc.seeds) * len(v.tasks or sc.tasks) for v in suite.variants) > 0
     assert {r.task for r in runs} == set(sc.tasks)
     assert len({r.directory(Path("o")) for r in runs}) == len(runs)  # one directory per run
     for r in runs:
-        assert (r.config.obs, r.config.frames, r.config.eval_every_frames) == (sc.obs, sc.frames, sc.eval_every)
+        frames = round(sc.frames * variants[r.variant].frames_factor)
+        assert (r.config.obs, r.config.frames, r.config.eval_every_frames) == (sc.obs, frames, sc.eval_every)
         assert set(r.config.priors) == {"policy", "value", "success"}
     if scale == "paper":  # the paper's setting is pixels (a cpu scale may be too: fac_pixels_cpu)
         assert all(r.config.obs == "pixels" for r in runs)
@@ -144,7 +146,7 @@ def test_fig5_needs_its_oracles(tmp_path, monkeypatch):
     for scale in SCALES:
         runs = expand(suite, scale)
         sc = suite.scales[scale]
-        assert len(runs) == len(sc.tasks) * 5 * sc.seeds
+        assert len(runs) == len(sc.tasks) * 7 * sc.seeds
         oracle = [r for r in runs if r.variant == "oracle value"]
         assert {r.task: r.config.priors["value"] for r in oracle} == \
             {t: f"value=oracle@reports/oracles/{t}" for t in sc.tasks}  # fmt: skip
@@ -201,6 +203,28 @@ def test_priors_precedence(tmp_path):
     assert {(r.config.num_seed_frames, r.config.batch_size, r.config.agent.hidden_dim) for r in over} == {(250, 32, 32)}
 
 
+def test_variant_tasks_and_frames_factor(tmp_path):
+    """A variant may run on some tasks only, and for a multiple of the scale's (or --frames')
+    frames; an unknown task or a factor that is not a positive number is refused in one line."""
+    path = tmp_path / "v.toml"
+    long = 'method = "drqv2"\ntasks = ["drawer-open"]\nframes_factor = 3\n'
+    path.write_text(suite_toml(tasks=("drawer-close", "drawer-open"), variants={"FAC": "", "long": long}))
+    suite = load_suite(str(path))
+    for frames in (None, 500):
+        runs = expand(suite, "cpu", frames=frames)
+        budget = frames or FRAMES
+        assert sorted((r.variant, r.task, r.config.frames) for r in runs) == [
+            ("FAC", "drawer-close", budget), ("FAC", "drawer-open", budget), ("long", "drawer-open", 3 * budget)]
+    assert [r.variant for r in expand(suite, "cpu", tasks=("drawer-close",))] == ["FAC"]
+    for body, words in (('tasks = ["drawer-opn"]\n', ("drawer-opn", "drawer-open")),
+                        ("frames_factor = 0\n", ("frames_factor", "> 0", "0")),
+                        ('frames_factor = "3"\n', ("frames_factor", "3"))):  # fmt: skip
+        path.write_text(suite_toml(variants={"bad": body}))
+        with pytest.raises(UsageError) as e:
+            load_suite(str(path))
+        one_line_error(e, *words)
+
+
 def test_task_substitution(tmp_path):
     """`{task}` is replaced in the variant's own priors, the suite's defaults and --prior alike."""
     for where in ("own", "defaults", "user"):
@@ -238,6 +262,37 @@ def test_run_id_stable(suites, reference):
     assert len(set(ids.values())) == 3
     assert expand(suite, "cpu", seeds=2)[1].run_id != runs[0].run_id  # seed 2
 
+
+def test_reuse_copies_the_same_configuration_from_another_bench(reference, tmp_path):
+    """A second suite holding the same configurations (`--reuse` the first bench): nothing trains,
+    each run is the first bench's cut at this bench's frames, labelled with this suite, and a
+    configuration the first bench lacks (another --prior) is trained, not copied."""
+    path = tmp_path / "other.toml"
+    path.write_text(suite_toml("other"))
+    out = tmp_path / "bench"
+    res = run_cli("bench", str(path), "--out", str(out), "--scale", "cpu", "--frames", str(EVAL_EVERY),
+                  "--reuse", str(reference.parent), "--dry-run", "--workers", "1")  # fmt: skip
+    assert res.returncode == 0 and not out.exists(), res.stderr[-2000:]  # a dry run copies nothing
+    res = run_cli("bench", str(path), "--out", str(out), "--scale", "cpu", "--frames", str(EVAL_EVERY),
+                  "--reuse", str(reference.parent), "--workers", "1", "--video-every", "0")  # fmt: skip
+    assert res.returncode == 0 and "3 runs, 3 already finished, 0 to run" in res.stdout, res.stdout + res.stderr[-2000:]
+    table, source = read_results(out / "results.csv"), read_results(reference / "results.csv")
+    assert (table.suite == "other").all() and sorted(table.frame.unique()) == [0, EVAL_EVERY]
+    pd.testing.assert_frame_equal(table.drop(columns="suite"),
+                                  source[source.frame <= EVAL_EVERY].drop(columns="suite").reset_index(drop=True))  # fmt: skip
+    for run in expand(load_suite(str(path)), "cpu", frames=EVAL_EVERY):
+        d = run.directory(out)
+        assert json.loads((d / "config.json").read_text())["frames"] == EVAL_EVERY
+        assert pd.read_csv(d / "train.csv").frame.max() <= EVAL_EVERY and not (d / CHECKPOINT).exists()
+        meta = json.loads((d / "run.json").read_text())
+        assert (meta["suite"], meta["run_id"]) == ("other", run.run_id) and "seed1" in meta["copied_from"]
+    res = run_cli("bench", str(path), "--out", str(tmp_path / "b2"), "--scale", "cpu", "--frames", str(EVAL_EVERY),
+                  "--reuse", str(reference.parent), "--variants", "FAC", "--prior", "policy=discretized-50",
+                  "--workers", "1", "--video-every", "0")  # fmt: skip
+    assert res.returncode == 0 and "1 runs, 0 already finished, 1 to run" in res.stdout, res.stdout
+    res = run_cli("bench", str(path), "--out", str(tmp_path / "b3"), "--reuse", str(tmp_path / "nowhere"))
+    assert_cli_usage_error(res, "--reuse", "nowhere", "not a directory")
+    assert not (tmp_path / "b3").exists()
 
 def test_unknown_names_are_one_line_errors(suites):
     with pytest.raises(UsageError) as e:

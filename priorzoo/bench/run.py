@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from priorzoo.bench.executors import EXECUTORS, execute
-from priorzoo.bench.store import prior_lines, write_bench_report, write_results
+from priorzoo.bench.store import prior_lines, reuse_finished, write_bench_report, write_results
 from priorzoo.bench.suite import DEFAULT_SUITE, expand, load_suite
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError, unknown
@@ -25,12 +25,14 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
               seeds: int | None = None, frames: int | None = None, obs: str | None = None,
               scale: str | None = None, workers: int = 2, executor: str = "local", address: str | None = None,
               dry_run: bool = False, loggers: tuple[str, ...] = (), video_every: int | None = None,
-              live: bool = False, group: int | None = None, log: Callable[[str], None] = print) -> Path | None:  # fmt: skip
+              live: bool = False, group: int | None = None, reuse: tuple[Path, ...] = (),
+              log: Callable[[str], None] = print) -> Path | None:  # fmt: skip
     """Run (or resume) a suite into `out`; returns its results.csv (None for a dry run). Raises
     UsageError when runs failed, after everything else is written. `loggers`: tensorboard, wandb
     (priorzoo.tracking); `live`: a live table instead of one line per evaluation; `group`: up to
     this many seeds of one configuration train side by side in one worker (default: `GROUP_CPU`
-    without a GPU, else 1)."""
+    without a GPU, else 1); `reuse`: other bench directories whose finished runs of the same
+    configuration are copied instead of trained again (`priorzoo.bench.store.reuse_finished`)."""
     import torch
 
     if executor not in EXECUTORS:  # before --out is created
@@ -46,8 +48,12 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
         for r in runs:
             log(f"  {r.label:<60} {r.config.obs} {r.config.frames} frames  {' '.join(r.config.priors.values())}")
         return None
+    for root in reuse:  # before OUT is made
+        if not Path(root).is_dir():
+            raise UsageError(f"--reuse: '{root}' is not a directory")
     writable_dir(out, "bench directory")
     with DirLock(out, "bench"):
+        reuse_finished(runs, out, list(reuse), log)
         failed = execute(runs, out, workers, executor, address, log=log, loggers=loggers, live=live, group=group)
         results = write_results(out, runs)
         log(f"results: {results}")

@@ -14,6 +14,7 @@ OUT/.lock at a time (priorzoo.locks), and each trainer holds its run directory's
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
@@ -21,7 +22,7 @@ import pandas as pd
 from priorzoo.bench.suite import RunSpec, run_directory
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
-from priorzoo.rundir import CONFIG, EVAL_CSV
+from priorzoo.rundir import CONFIG, EVAL_CSV, TRAIN_CSV
 
 RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "return", "wall_time",
                   "obs", "method", "policy", "value", "success", "run_id", "sources"]  # fmt: skip
@@ -44,6 +45,38 @@ def is_finished(run: RunSpec, directory: Path) -> bool:
         return False
     ev = pd.read_csv(path)
     return len(ev) > 0 and int(ev.frame.max()) >= run.config.frames
+
+
+def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Callable[[str], None] = print) -> int:
+    """Copy into OUT the finished runs of other benches (`roots`, searched recursively) that have
+    the same configuration (task, seed, run_id) as a run of this bench not started yet; returns
+    how many. Rows past this run's frames are left out (a source extended to 200k frames is the
+    same run at 100k), its config.json is this run's, and run.json says where it came from: the
+    copy reads as if trained here, so a configuration two suites share is computed once."""
+    found: dict[tuple[str, int, str], Path] = {}
+    for root in roots:
+        for meta_path in sorted(Path(root).glob("**/run.json")):
+            meta = json.loads(meta_path.read_text())
+            if {"task", "seed", "run_id"} <= meta.keys():
+                found.setdefault((meta["task"], meta["seed"], meta["run_id"]), meta_path.parent)
+    copied = 0
+    for run in runs:
+        source, target = found.get((run.task, run.seed, run.run_id)), run.directory(out)
+        if source is None or source.resolve() == target.resolve() or (target / EVAL_CSV).exists():
+            continue
+        if not is_finished(run, source):
+            continue
+        target.mkdir(parents=True, exist_ok=True)
+        for name in (EVAL_CSV, TRAIN_CSV):
+            rows = pd.read_csv(source / name)
+            atomic_write(target / name, lambda tmp, rows=rows: rows[rows.frame <= run.config.frames].to_csv(tmp, index=False))
+        atomic_write(target / CONFIG, run.config.dumps())
+        meta = json.loads((source / "run.json").read_text())
+        meta.update(suite=run.suite, variant=run.variant, copied_from=str(source))
+        atomic_write(target / "run.json", json.dumps(meta, indent=2))
+        log(f"{run.label}: finished in {source}, copied")
+        copied += 1
+    return copied
 
 
 def collect(out: Path, runs: list[RunSpec] | None = None) -> pd.DataFrame:

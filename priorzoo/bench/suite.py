@@ -10,6 +10,8 @@
     priors = ["value=goal-distance"]
     [[variants]]
     name = "no policy"; method = "fac"; priors = ["policy=none"]   # also alpha, beta
+    [[variants]]                    # a variant may run on some tasks only, or longer
+    name = "DrQ-v2 3x frames"; method = "drqv2"; tasks = ["door-open"]; frames_factor = 3
     [[lines]]                       # more priors evaluated alone, drawn as horizontal lines
     spec = "policy=expert"          # (every policy prior a run uses gets its line anyway)
 
@@ -52,6 +54,8 @@ class Variant:
     preset: str | None = None  # the method's preset (priorzoo.methods); default: the obs mode's
     train: dict = field(default_factory=dict)  # settings of this variant, over the scale's
     seeds: int | None = None  # at most this many seeds for this variant (e.g. a costly reference)
+    tasks: tuple[str, ...] | None = None  # only these of the scale's tasks (default: all)
+    frames_factor: float = 1.0  # this many times the scale's frames (a baseline given 3x the budget)
 
 
 @dataclass(frozen=True)
@@ -140,7 +144,9 @@ def load_suite(name_or_path: str) -> Suite:
         raise UsageError(f"suite file '{path}' is not valid TOML: {e}") from None
     try:
         scales = {k: Scale(**{**v, "tasks": tuple(v["tasks"])}) for k, v in raw["scales"].items()}
-        variants = tuple(Variant(**{**v, "priors": tuple(v.get("priors", ()))}) for v in raw["variants"])
+        variants = tuple(Variant(**{**v, "priors": tuple(v.get("priors", ())),
+                                    **({"tasks": tuple(v["tasks"])} if "tasks" in v else {})})
+                         for v in raw["variants"])  # fmt: skip
         suite = Suite(raw.get("name", path.stem), raw.get("description", ""), scales, variants,
                       tuple(raw.get("defaults", {}).get("priors", ())),
                       tuple(line["spec"] for line in raw.get("lines", ())))  # fmt: skip
@@ -154,6 +160,10 @@ def load_suite(name_or_path: str) -> Suite:
                 raise unknown(f"train setting in suite '{suite.name}' (scales.{scale_name}.train)", key,
                               TRAIN_SETTINGS)  # fmt: skip
     for v in suite.variants:
+        for task in v.tasks or ():
+            get_task(task)  # an unknown name fails here with the known ones listed
+        if isinstance(v.frames_factor, bool) or not isinstance(v.frames_factor, (int, float)) or v.frames_factor <= 0:
+            raise UsageError(f"suite '{suite.name}', variant '{v.name}': frames_factor must be > 0, got {v.frames_factor}")
         for key in v.train:
             if key not in TRAIN_SETTINGS:
                 raise unknown(f"train setting in suite '{suite.name}' (variant '{v.name}')", key, TRAIN_SETTINGS)
@@ -198,6 +208,8 @@ def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tup
             for variant in chosen_variants:
                 if variant.seeds is not None and seed > variant.seeds:
                     continue
+                if variant.tasks is not None and task not in {get_task(t).name for t in variant.tasks}:
+                    continue
                 own = {parse_spec(s).kind: s for s in variant.priors}
                 # Baselines keep their own priors: a `--prior` override must not turn DrQ-v2 into FAC.
                 chosen = {**base, **user, **own} if get_method(variant.method).takes_priors else own
@@ -207,7 +219,7 @@ def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tup
                     settings["video_every"] = video_every
                 cfg = make_config(task, obs=obs or sc.obs, method=variant.method, priors=priors,
                                   alpha=variant.alpha, beta=variant.beta, preset=variant.preset, seed=seed,
-                                  frames=frames if frames is not None else sc.frames,
+                                  frames=round((frames if frames is not None else sc.frames) * variant.frames_factor),
                                   eval_every_frames=sc.eval_every, checkpoint_every_frames=sc.eval_every,
                                   eval_episodes=sc.eval_episodes, **settings)  # fmt: skip
                 runs.append(RunSpec(suite.name, task, variant.name, seed, cfg))
