@@ -187,22 +187,27 @@ def test_pixel_agent_update(bf16):
     assert v.shape == (n,) and torch.isfinite(v).all()
 
 
-def test_random_shift_is_integer_translation():
+def test_random_shift_is_the_padded_crop():
+    """Image i is the replicate-padded image cropped at (x, y) = shift[i], exactly, in any dtype
+    (the agent shifts raw uint8 frames); as DrQ-v2 computes it (pad, then bilinear resampling
+    at integer offsets) up to that resampling's float error."""
     g = torch.Generator().manual_seed(0)
     pad, n, h = 4, 6, 20
-    x = torch.randint(0, 256, (n, 9, h, h), generator=g).float()
-    out = RandomShift(pad)(x, torch.randint(0, 2 * pad + 1, (n, 2), generator=g))
-    assert out.shape == x.shape and out.dtype == x.dtype
-    padded = torch.nn.functional.pad(x, (pad,) * 4, mode="replicate")
-    shifts = []
-    for i in range(n):
-        found = [(dy, dx) for dy in range(2 * pad + 1) for dx in range(2 * pad + 1)
-                 if torch.allclose(out[i], padded[i, :, dy:dy + h, dx:dx + h], atol=1e-3)]
-        assert found, f"image {i} is not a crop of the padded image"
-        shifts.append(found[0])
-    assert len(set(shifts)) > 1, "shifts should be random per image"
-    # pad 0 is the identity
-    torch.testing.assert_close(RandomShift(0)(x, torch.zeros(n, 2)), x, atol=1e-3, rtol=0)
+    x = torch.randint(0, 256, (n, 9, h, h), generator=g, dtype=torch.uint8)
+    shift = torch.randint(0, 2 * pad + 1, (n, 2), generator=g)
+    out = RandomShift(pad)(x, shift)
+    assert out.shape == x.shape and out.dtype == torch.uint8
+    padded = torch.nn.functional.pad(x.float(), (pad,) * 4, mode="replicate")
+    for i, (sx, sy) in enumerate(shift.tolist()):
+        torch.testing.assert_close(out[i].float(), padded[i, :, sy:sy + h, sx:sx + h], atol=0, rtol=0)
+    assert len({tuple(s) for s in shift.tolist()}) > 1  # shifts are per image
+    eps = 1.0 / (h + 2 * pad)  # DrQ-v2's grid: pixel centres of the padded image, moved by the shift
+    line = torch.linspace(-1.0 + eps, 1.0 - eps, h + 2 * pad)[:h]
+    grid = torch.stack(torch.meshgrid(line, line, indexing="xy"), -1).expand(n, h, h, 2)
+    grid = grid + shift.float().view(n, 1, 1, 2) * (2.0 / (h + 2 * pad))
+    drqv2 = torch.nn.functional.grid_sample(padded, grid, padding_mode="zeros", align_corners=False)
+    torch.testing.assert_close(out.float(), drqv2, atol=1e-3, rtol=0)
+    torch.testing.assert_close(RandomShift(0)(x, torch.zeros(n, 2, dtype=torch.long)), x)  # pad 0: identity
 
 
 # ---- FAC's extensions (off in the paper's preset) ------------------------------------------------

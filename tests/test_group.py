@@ -56,6 +56,25 @@ def test_member_state_is_the_plain_torch_layout():
         group.load_member_state(agent.actor, 0, wrong)
 
 
+@pytest.mark.parametrize("bf16", [False, True], ids=["fp32", "bf16"])
+def test_a_pixel_encoder_member_is_plain_convolutions_of_normalised_pixels(bf16):
+    """Member i of the grouped encoder, read out, loads strictly into plain nn.Conv2d layers that
+    compute it on obs / 255 - 0.5 (which the grouped encoder folds into its first layer's weights
+    and reads from raw uint8 frames)."""
+    agent = DrQV2Agent(AgentConfig(obs="pixels", hidden_dim=32, feature_dim=16, bf16=bf16), (9, 24, 24), 4,
+                       seeds=(3, 4))  # fmt: skip
+    plain = torch.nn.Sequential(torch.nn.Conv2d(9, 32, 3, stride=2), torch.nn.ReLU(),
+                                *[m for _ in range(3) for m in (torch.nn.Conv2d(32, 32, 3), torch.nn.ReLU())])  # fmt: skip
+    plain.load_state_dict({k.removeprefix("convnet."): v for k, v in agent.state_dict(1)["encoder"].items()},
+                          strict=True)  # fmt: skip
+    obs = torch.randint(0, 256, (2, 5, 9, 24, 24), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        expected = plain(obs[1].float() / 255.0 - 0.5).flatten(1)
+        got = agent.encoder(obs)[1]
+    assert got.dtype == torch.float32 and got.shape == expected.shape
+    torch.testing.assert_close(got, expected, atol=3e-2 if bf16 else 1e-5, rtol=3e-2 if bf16 else 1e-5)
+
+
 def drqv2(seeds, bf16=False):
     cfg = AgentConfig(obs="state", hidden_dim=64, feature_dim=16, success_bc=1.0, prior_gate=True, num_expl_steps=0,
                       bf16=bf16)  # fmt: skip

@@ -58,23 +58,21 @@ def resolve_device(name: str) -> torch.device:
 
 
 class RandomShift(nn.Module):
-    """Pad by `pad` pixels (replicate) and crop back at offset `shift` (B, 2), per image (DrQ)."""
+    """DrQ's augmentation: pad by `pad` pixels (replicate) and crop back at offset `shift` (N, 2)
+    = (x, y), per image. The crop is an integer translation, so it is computed as one: a gather
+    of clamped rows and columns, on the raw uint8 frames (DrQ-v2 pads the float batch and
+    resamples it bilinearly, which gives the same pixels for a third of our update's time)."""
 
     def __init__(self, pad: int = 4) -> None:
         super().__init__()
         self.pad = pad
 
     def forward(self, x: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
-        n, _, h, w = x.shape
-        assert h == w
-        x = F.pad(x, (self.pad,) * 4, mode="replicate")
-        eps = 1.0 / (h + 2 * self.pad)
-        arange = torch.linspace(-1.0 + eps, 1.0 - eps, h + 2 * self.pad, device=x.device)[:h]
-        arange = arange.unsqueeze(0).repeat(h, 1).unsqueeze(2)
-        base_grid = torch.cat([arange, arange.transpose(1, 0)], dim=2)
-        base_grid = base_grid.unsqueeze(0).repeat(n, 1, 1, 1)
-        grid = base_grid + shift.to(x.dtype).view(n, 1, 1, 2) * (2.0 / (h + 2 * self.pad))
-        return F.grid_sample(x, grid, padding_mode="zeros", align_corners=False)
+        n, c, h, w = x.shape
+        rows = (torch.arange(h, device=x.device) + shift[:, 1:] - self.pad).clamp(0, h - 1)  # (N, H)
+        cols = (torch.arange(w, device=x.device) + shift[:, :1] - self.pad).clamp(0, w - 1)  # (N, W)
+        x = x.gather(2, rows[:, None, :, None].expand(n, c, h, w))
+        return x.gather(3, cols[:, None, None, :].expand(n, c, h, w))
 
 
 class Encoder(nn.Module):
@@ -82,8 +80,9 @@ class Encoder(nn.Module):
 
     def __init__(self, members: int, in_channels: int, image_size: int = 84) -> None:
         super().__init__()
+        self.members = members
         self.convnet = nn.Sequential(
-            group.Conv2d(members, in_channels, 32, 3, stride=2), nn.ReLU(inplace=True),
+            group.Conv2d(members, in_channels, 32, 3, stride=2, affine=(1 / 255.0, -0.5)), nn.ReLU(inplace=True),
             group.Conv2d(members, 32, 32, 3), nn.ReLU(inplace=True),
             group.Conv2d(members, 32, 32, 3), nn.ReLU(inplace=True),
             group.Conv2d(members, 32, 32, 3), nn.ReLU(inplace=True),
@@ -91,8 +90,11 @@ class Encoder(nn.Module):
         side = (image_size - 3) // 2 + 1 - 6
         self.repr_dim = 32 * side * side
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:  # (G, B, C, H, W) -> (G, B, repr_dim)
-        return self.convnet(obs / 255.0 - 0.5).flatten(2).float()
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:  # (G, B, C, H, W) raw pixels -> (G, B, repr_dim)
+        dtype = torch.float32 if self.convnet[0].low is None else torch.bfloat16  # bf16: Bf16Weights
+        # oneDNN's convolutions run fastest on channels_last (fp32 1.2x here, bf16 more)
+        x = group.fold(obs).to(dtype).contiguous(memory_format=torch.channels_last)
+        return group.unfold(self.convnet(x), self.members).flatten(2).float()
 
 
 def trunk(members: int, repr_dim: int, feature_dim: int) -> nn.Sequential:
@@ -197,7 +199,6 @@ class DrQV2Agent:
         """(G, B, *obs_shape) -> (G, B, repr_dim); `augment`: DrQ's random shift first (pixels)."""
         if self.cfg.obs != "pixels":
             return obs.float()
-        obs = obs.float()
         if augment:
             n = obs.shape[1]
             shift = torch.stack([torch.randint(0, 2 * self.aug.pad + 1, (n, 2), generator=r, device=self.device)

@@ -59,25 +59,39 @@ class LayerNorm(nn.Module):
         return x * self.weight.unsqueeze(1) + self.bias.unsqueeze(1)
 
 
-class Conv2d(nn.Module):
-    """A 3x3 (or k x k) convolution per member, as one grouped convolution: x (G, B, C, H, W)."""
+def fold(x: torch.Tensor) -> torch.Tensor:
+    """(G, B, C, H, W) -> (B, G*C, H, W): member g's channels become group g of a grouped
+    convolution. One copy, made once for a whole stack of `Conv2d`s (and their ReLUs), so that
+    they all run on dense tensors; fold raw uint8 pixels, 4x less to copy than floats."""
+    return x.transpose(0, 1).flatten(1, 2)
 
-    def __init__(self, members: int, inp: int, out: int, kernel: int, stride: int = 1) -> None:
+
+def unfold(y: torch.Tensor, members: int) -> torch.Tensor:
+    """(B, G*C, H, W) -> (G, B, C, H, W), the inverse of `fold` (a view)."""
+    return y.unflatten(1, (members, -1)).transpose(0, 1)
+
+
+class Conv2d(nn.Module):
+    """A k x k convolution per member, as one grouped convolution on `fold`ed activations
+    (B, G*C, H, W). `affine` (scale, shift): the layer reads x * scale + shift, folded into its
+    weights rather than computed over the batch (exact: the layer has no padding). An image
+    encoder's first layer reads raw pixels this way: (x / 255 - 0.5) for no pass over them."""
+
+    def __init__(self, members: int, inp: int, out: int, kernel: int, stride: int = 1,
+                 affine: tuple[float, float] | None = None) -> None:  # fmt: skip
         super().__init__()
         self.weight = nn.Parameter(torch.empty(members, out, inp, kernel, kernel))
         self.bias = nn.Parameter(torch.zeros(members, out))
-        self.stride = stride
+        self.stride, self.affine = stride, affine
         self.low: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         w, b = self.low if self.low is not None else (self.weight, self.bias)
-        g, n = x.shape[:2]
-        # (G, B, C, H, W) -> (B, G*C, H, W): member g's channels are group g of the convolution
-        x = x.transpose(0, 1).flatten(1, 2).to(w.dtype)
-        if w.dtype == torch.bfloat16:  # oneDNN's bf16 convolutions run fastest on channels_last
-            x = x.contiguous(memory_format=torch.channels_last)
-        y = F.conv2d(x, w.flatten(0, 1), b.flatten(), stride=self.stride, groups=g)
-        return y.unflatten(1, (g, -1)).transpose(0, 1)
+        if self.affine is not None:
+            scale, shift = self.affine
+            b = b + shift * w.sum((2, 3, 4))
+            w = w * scale
+        return F.conv2d(x.to(w.dtype), w.flatten(0, 1), b.flatten(), stride=self.stride, groups=w.shape[0])
 
 
 def mlp(members: int, inp: int, hidden: int, out: int) -> nn.Sequential:
