@@ -22,7 +22,7 @@ from conftest import ROOT, popen_cli, run_cli, subprocess_env
 
 from priorzoo.bench.executors import execute, ray_runtime_env, run_tracking
 from priorzoo.bench.monitor import BenchMonitor
-from priorzoo.bench.store import RESULT_COLUMNS, collect, is_finished, write_bench_report, write_results
+from priorzoo.bench.store import RESULT_COLUMNS, collect, is_finished, reuse_finished, write_bench_report, write_results
 from priorzoo.bench.suite import SCALES, available_suites, expand, load_suite
 from priorzoo.errors import UsageError
 from priorzoo.methods import PRESETS
@@ -286,6 +286,11 @@ def test_reuse_copies_the_same_configuration_from_another_bench(reference, tmp_p
         assert pd.read_csv(d / "train.csv").frame.max() <= EVAL_EVERY and not (d / CHECKPOINT).exists()
         meta = json.loads((d / "run.json").read_text())
         assert (meta["suite"], meta["run_id"]) == ("other", run.run_id) and "seed1" in meta["copied_from"]
+    # frames between two evaluations: a run stops at the first evaluation past them, and so does the copy
+    later = expand(load_suite(str(path)), "cpu", frames=EVAL_EVERY + 1)
+    assert reuse_finished(later, tmp_path / "b1", [reference], log=lambda _: None) == len(later)
+    assert all(is_finished(r, r.directory(tmp_path / "b1")) for r in later)
+    assert {last_eval(r.directory(tmp_path / "b1")) for r in later} == {2 * EVAL_EVERY}
     res = run_cli("bench", str(path), "--out", str(tmp_path / "b2"), "--scale", "cpu", "--frames", str(EVAL_EVERY),
                   "--reuse", str(reference.parent), "--variants", "FAC", "--prior", "policy=discretized-50",
                   "--workers", "1", "--video-every", "0")  # fmt: skip

@@ -50,8 +50,8 @@ def is_finished(run: RunSpec, directory: Path) -> bool:
 def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Callable[[str], None] = print) -> int:
     """Copy into OUT the finished runs of other benches (`roots`, searched recursively) that have
     the same configuration (task, seed, run_id) as a run of this bench not started yet; returns
-    how many. Rows past this run's frames are left out (a source extended to 200k frames is the
-    same run at 100k), its config.json is this run's, and run.json says where it came from: the
+    how many. Rows past where a run of this bench's frames stops are left out (a source extended
+    to 200k frames is the same run at 100k), its config.json is this run's, and run.json says where it came from: the
     copy reads as if trained here, so a configuration two suites share is computed once."""
     found: dict[tuple[str, int, str], Path] = {}
     for root in roots:
@@ -66,10 +66,13 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
             continue
         if not is_finished(run, source):
             continue
+        # a run stops at its first evaluation at or past its frames (episodes need not end on them)
+        frames = pd.read_csv(source / EVAL_CSV).frame
+        end = int(frames[frames >= run.config.frames].min())
         target.mkdir(parents=True, exist_ok=True)
         for name in (EVAL_CSV, TRAIN_CSV):
             rows = pd.read_csv(source / name)
-            atomic_write(target / name, lambda tmp, rows=rows: rows[rows.frame <= run.config.frames].to_csv(tmp, index=False))
+            atomic_write(target / name, lambda tmp, rows=rows: rows[rows.frame <= end].to_csv(tmp, index=False))
         atomic_write(target / CONFIG, run.config.dumps())
         meta = json.loads((source / "run.json").read_text())
         meta.update(suite=run.suite, variant=run.variant, copied_from=str(source))
