@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from priorzoo.agent import group
 from priorzoo.agent.base import register_agent
