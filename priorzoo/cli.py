@@ -220,6 +220,20 @@ def figures(
     print(f"report: {write_bench_report(results, out=out or Path('reports') / 'figures', finished=finished)}")
 
 
+@app.command()
+def claims(
+    reports: Annotated[Path, typer.Option(help="the folder holding one bench directory per figure")] = Path("reports"),
+    out: Annotated[Optional[Path], typer.Option(help="the table (default: REPORTS/claims.md; a CSV beside it)")] = None,
+) -> None:
+    """Check each of the paper's claims against the figures' finished runs: measured numbers with
+    CIs and a verdict per claim (priorzoo/bench/claims.py says how each is judged)."""
+    from priorzoo.bench.claims import write_claims
+
+    if not reports.is_dir():
+        raise UsageError(f"--reports: '{reports}' is not a directory")
+    print(f"claims: {write_claims(reports, out or reports / 'claims.md', ' '.join(['priorzoo', *sys.argv[1:]]))}")
+
+
 from priorzoo.distill.cli import app as distill_app  # noqa: E402  (typer commands of their own modules)
 from priorzoo.hub_cli import cards, publish, pull  # noqa: E402
 

@@ -8,6 +8,8 @@ What is computed here:
 
 * `curve_summary`: the mean success over seeds per (suite, task, variant, frame), with a
   percentile-bootstrap 95% band (seeds resampled with replacement).
+* `final_scores` / `mean_scores`: one number per run, its last evaluation's success or its mean
+  success over the evaluations (the area under its curve: sample efficiency).
 * `frames_to_threshold`: the first frame at which that seed-mean curve reaches a threshold
   (1.0 and 0.9 by default); `<NA>` (shown as "not reached") otherwise.
 * `aggregate_metrics`: IQM and mean across tasks of the final success of every run, with
@@ -210,6 +212,17 @@ def final_scores(results: pd.DataFrame, *, frame: int | None = None) -> pd.DataF
         df = df[df["frame"] <= frame]
     last = df.groupby(RUN_KEY, sort=False).tail(1)
     return last[RUN_KEY + ["frame", "success_rate"]].reset_index(drop=True)
+
+
+def mean_scores(results: pd.DataFrame, *, frame: int | None = None) -> pd.DataFrame:
+    """One row per run: its mean success over its evaluations (those at or before `frame`), i.e.
+    the area under its success curve on the evaluation grid: the sample efficiency a single
+    number can compare. Columns as `final_scores` (frame: the run's last evaluation counted)."""
+    df = validate_results(results)
+    if frame is not None:
+        df = df[df["frame"] <= frame]
+    runs = df.groupby(RUN_KEY, sort=False).agg(frame=("frame", "max"), success_rate=("success_rate", "mean"))
+    return runs.reset_index()[RUN_KEY + ["frame", "success_rate"]]
 
 
 def scores_by_task(final: pd.DataFrame, suite: str | None = None) -> dict[str, dict[str, np.ndarray]]:

@@ -1,0 +1,166 @@
+"""The seed paper's claims, each checked against the reproduction's finished runs.
+
+    priorzoo claims --reports reports --out reports/claims.md
+
+A claim is a sentence of the paper, the figure (suite) whose runs test it, and one or more checks;
+it is as reproduced as its weakest check. Two kinds of check, both fixed before the runs finish:
+
+* `Better(x, y, score)`: runs of x score higher than runs of y. The measure is the probability
+  of improvement P(x > y) over the tasks (per task, over all pairs of seeds; ties count half)
+  with a stratified-bootstrap 95% CI. Reproduced when the CI lies above 0.5, partly when only
+  the point estimate does, not reproduced otherwise. `score`: "auc", the run's mean success over
+  its evaluations (sample efficiency), or "final", its last evaluation's.
+* `Solves(x, n)`: x solves at least n tasks, solved as in every report (the seed-mean success at
+  100% at some evaluation and never below 90% after). Reproduced at n or more, partly at half
+  of n or more, not reproduced below.
+
+A check whose variants have no finished run in the figure's directory is "not run yet", and so is
+its claim. Only runs that reached their frames count (a run in progress would pull its seed mean
+down), so the table can be rendered at any point of a long reproduction.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from priorzoo.files import atomic_write
+
+VERDICTS = ("not run yet", "not reproduced", "partly", "reproduced")  # worst first
+
+
+@dataclass(frozen=True)
+class Better:
+    x: str
+    y: str
+    score: str = "auc"
+    tasks: tuple[str, ...] | None = None  # only these tasks (default: every task both ran)
+
+    def check(self, table: pd.DataFrame) -> tuple[str, str]:
+        from priorzoo.report.stats import final_scores, mean_scores, probability_of_improvement_ci, scores_by_task
+
+        if self.tasks is not None:
+            table = table[table.task.isin(self.tasks)]
+        scores = scores_by_task({"auc": mean_scores, "final": final_scores}[self.score](table))
+        x, y = scores.get(self.x, {}), scores.get(self.y, {})
+        common = [t for t in x if t in y]
+        if not common:
+            return "not run yet", f"P({self.x} > {self.y}): no task with finished runs of both"
+        p, low, high = probability_of_improvement_ci(x, y, rng=0)
+        runs = f"{len(common)} task(s), {sum(len(x[t]) for t in common)} vs {sum(len(y[t]) for t in common)} runs"
+        verdict = "reproduced" if low > 0.5 else "partly" if p > 0.5 else "not reproduced"
+        return verdict, f"P({self.x} > {self.y}) = {p:.2f} [{low:.2f}, {high:.2f}] on {self.score} ({runs})"
+
+
+@dataclass(frozen=True)
+class Solves:
+    x: str
+    tasks: int
+
+    def check(self, table: pd.DataFrame) -> tuple[str, str]:
+        from priorzoo.report.stats import frames_to_threshold
+
+        runs = table[table.variant == self.x]
+        if runs.empty:
+            return "not run yet", f"{self.x}: no finished run"
+        ft = frames_to_threshold(runs)
+        solved = ft.dropna(subset=["solved_at"])
+        frames = sorted(int(f) for f in solved.solved_at)
+        median = f", median {pd.Series(frames).median() / 1000:g}k frames" if frames else ""
+        n = len(solved)
+        verdict = "reproduced" if n >= self.tasks else "partly" if n >= math.ceil(self.tasks / 2) else "not reproduced"
+        seeds = f"{int(ft.n_seeds.min())}-{int(ft.n_seeds.max())}" if ft.n_seeds.nunique() > 1 else str(ft.n_seeds.iloc[0])
+        return verdict, f"{self.x} solves {n} of {len(ft)} task(s){median} ({seeds} seed(s); claim: >= {self.tasks})"
+
+
+@dataclass(frozen=True)
+class Claim:
+    text: str
+    figure: str  # the suite; its runs are in REPORTS/<figure>/
+    checks: tuple[Better | Solves, ...]
+    differs: str  # what differs from the paper's setup
+
+
+CPU = "state agent, 100k frames (paper: pixels, up to 1M), 3 seeds"
+CLAIMS = (
+    Claim("FAC is more sample-efficient than DrQ-v2 with Meta-World's dense reward", "fig2",
+          (Better("FAC", "DrQ-v2 (dense reward)"),), f"{CPU}; the distilled policy trained here"),
+    Claim("FAC reaches 100% success on 7 of 8 tasks without a hand-designed reward", "fig2",
+          (Solves("FAC", 7),), f"{CPU} (paper: 7 of 8 within 200k frames)"),
+    Claim("FAC beats DrQ-v2 given only the 0/1 success reward", "fig2",
+          (Better("FAC", "DrQ-v2 (success only)", "final"),), CPU),
+    Claim("The success prior matters most: removing it hurts more than removing either other prior", "fig3",
+          (Better("no policy prior", "no success prior"), Better("no value prior", "no success prior")),
+          f"{CPU}; policy discretized-50, learned in-domain VIP"),
+    Claim("The policy prior is needed on the hard tasks (bin-picking, door-open)", "fig3",
+          (Better("FAC", "no policy prior", "final", ("bin-picking", "door-open")),),
+          f"{CPU}; policy discretized-50, learned in-domain VIP"),
+    Claim("The value prior makes learning more sample-efficient", "fig3",
+          (Better("FAC", "no value prior"),), f"{CPU}; policy discretized-50, learned in-domain VIP"),
+    Claim("FAC is robust to noisy priors: with 20% or 50% uniform noise in the discretized policy it "
+          "still reaches 100% on many tasks", "fig5",
+          (Solves("discretized-20", 5), Solves("discretized-50", 5)), f"{CPU}; value: privileged goal-distance"),
+    Claim("Better policy priors make FAC more sample-efficient", "fig5",
+          (Better("expert", "discretized"), Better("discretized", "discretized-20"),
+           Better("discretized-20", "discretized-50")), f"{CPU}; value: privileged goal-distance"),
+    Claim("A better (oracle) value prior speeds FAC up further", "fig5",
+          (Better("oracle value", "discretized-50"),), f"{CPU}; against the privileged goal-distance value"),
+    Claim("FAC works with a success classifier's error rates (1.7% false positives, 9.9% false negatives)", "fig6",
+          (Solves("classifier error rates (1.7% FP + 9.9% FN)", 6),), f"{CPU}; value: privileged goal-distance"),
+)  # fmt: skip
+
+
+def finished_results(folder: Path) -> pd.DataFrame | None:
+    """The evaluations of a bench directory's runs that reached their frames (None: none yet)."""
+    from priorzoo.bench.store import finished_rows
+    from priorzoo.errors import UsageError
+    from priorzoo.report.report import load_results
+
+    try:
+        return finished_rows(load_results(folder), folder)
+    except UsageError:  # no results.csv, or no run finished yet
+        return None
+
+
+def claims_table(reports: Path, claims: tuple[Claim, ...] = CLAIMS) -> pd.DataFrame:
+    """One row per claim: claim, figure, measured (one line per check), verdict, differs."""
+    tables: dict[str, pd.DataFrame | None] = {}
+    rows = []
+    for claim in claims:
+        if claim.figure not in tables:
+            tables[claim.figure] = finished_results(Path(reports) / claim.figure)
+        table = tables[claim.figure]
+        checks = [c.check(table) if table is not None else ("not run yet", "no finished run") for c in claim.checks]
+        verdict = min((v for v, _ in checks), key=VERDICTS.index)
+        rows.append(dict(claim=claim.text, figure=claim.figure, measured="; ".join(m for _, m in checks),
+                         verdict=verdict, differs=claim.differs))  # fmt: skip
+    return pd.DataFrame(rows, columns=["claim", "figure", "measured", "verdict", "differs"])
+
+
+def write_claims(reports: Path, out: Path, command: str) -> Path:
+    """reports/claims.md (and claims.csv beside it) from the figures' committed runs."""
+    from priorzoo.report.report import collect_meta
+
+    table = claims_table(reports)
+    meta = collect_meta(command)
+    counts = table.verdict.value_counts()
+    lines = [
+        "# The paper's claims at CPU scale",
+        "",
+        f"Rendered by `{command}` at commit `{meta['commit']}` on {meta['date']}, from the finished runs",
+        f"under `{reports}/<figure>/` (a run still in progress does not count). How each check is",
+        "measured and judged: `priorzoo/bench/claims.py`. "
+        + ", ".join(f"{counts.get(v, 0)} {v}" for v in reversed(VERDICTS)) + ".",
+        "",
+        "| claim | figure | measured (95% CIs) | verdict | differs from the paper |",
+        "|---|---|---|---|---|",
+    ]
+    for r in table.itertuples():
+        lines.append(f"| {r.claim} | [{r.figure}]({r.figure}/report/README.md) | {r.measured} | **{r.verdict}** "
+                     f"| {r.differs} |")  # fmt: skip
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(out.with_suffix(".csv"), lambda tmp: table.to_csv(tmp, index=False))
+    return atomic_write(out, "\n".join(lines) + "\n")

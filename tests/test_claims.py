@@ -1,0 +1,91 @@
+"""The claims table: each check's verdict from synthetic finished runs, unfinished runs left out."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+from conftest import run_cli
+
+from priorzoo.bench.claims import Better, Claim, Solves, claims_table, write_claims
+from priorzoo.bench.suite import run_directory
+
+FRAMES = [0, 500, 1000]
+
+
+def write_figure(root: Path, runs: dict[tuple[str, str, int], list[float]], frames: int = 1000) -> None:
+    """A bench directory: results.csv and each run's config.json; runs[(task, variant, seed)] is
+    its success at FRAMES (a shorter list: a run still in progress)."""
+    rows = []
+    for (task, variant, seed), curve in runs.items():
+        run_id = f"r{seed}{abs(hash((task, variant))) % 10**6:06d}"
+        d = run_directory(root, root.name, task, variant, seed, run_id)
+        d.mkdir(parents=True)
+        (d / "config.json").write_text(json.dumps({"frames": frames}))
+        rows += [dict(suite=root.name, task=task, variant=variant, seed=seed, frame=f, success_rate=s, run_id=run_id)
+                 for f, s in zip(FRAMES, curve)]  # fmt: skip
+    pd.DataFrame(rows).to_csv(root / "results.csv", index=False)
+
+
+def verdicts(root: Path, *claims: Claim) -> list[str]:
+    return list(claims_table(root, claims).verdict)
+
+
+def test_better_is_judged_by_its_probability_of_improvement_ci(tmp_path):
+    runs = {}
+    for task in ("a", "b"):
+        for seed in (1, 2, 3):
+            runs[(task, "strong", seed)] = [0.0, 1.0, 1.0]
+            runs[(task, "weak", seed)] = [0.0, 0.0, 0.2]
+            runs[(task, "mixed", seed)] = [0.0, 0.0, [1.0, 0.0, 1.0][seed - 1]]  # final: 1, 0, 1
+            runs[(task, "other", seed)] = [0.0, 0.0, [0.0, 1.0, 0.0][seed - 1]]
+    write_figure(tmp_path / "fig", runs)
+    claim = lambda check: Claim("c", "fig", (check,), "")  # noqa: E731
+    assert verdicts(tmp_path, claim(Better("strong", "weak")), claim(Better("weak", "strong")),
+                    claim(Better("mixed", "other", "final")), claim(Better("strong", "absent"))) == \
+        ["reproduced", "not reproduced", "partly", "not run yet"]  # fmt: skip
+    measured = claims_table(tmp_path, (claim(Better("mixed", "other", "final")),)).measured[0]
+    assert measured.startswith("P(mixed > other) = 0.67 [") and "2 task(s), 6 vs 6 runs" in measured, measured
+    # restricted to some tasks
+    only_a = claims_table(tmp_path, (claim(Better("strong", "weak", tasks=("a",))),)).measured[0]
+    assert "1 task(s), 3 vs 3 runs" in only_a, only_a
+
+
+def test_solves_counts_tasks_held_at_100_percent(tmp_path):
+    runs = {}
+    for seed in (1, 2):
+        runs[("a", "x", seed)] = [0.0, 1.0, 1.0]  # solved at 500
+        runs[("b", "x", seed)] = [0.0, 0.0, 1.0]  # solved at 1000
+        runs[("c", "x", seed)] = [1.0, 0.5, 0.5]  # 100% once, then below 90%: not solved
+    write_figure(tmp_path / "fig", runs)
+    table = claims_table(tmp_path, tuple(Claim("c", "fig", (Solves("x", n),), "") for n in (2, 3, 5)))
+    assert list(table.verdict) == ["reproduced", "partly", "not reproduced"]
+    assert table.measured[0] == "x solves 2 of 3 task(s), median 0.75k frames (2 seed(s); claim: >= 2)"
+
+
+def test_unfinished_runs_and_missing_figures_do_not_count(tmp_path):
+    runs = {("a", "x", 1): [0.0, 1.0, 1.0], ("a", "y", 1): [0.0, 0.0]}  # y still running
+    write_figure(tmp_path / "fig", runs)
+    both = Claim("c", "fig", (Better("x", "y"), Solves("x", 1)), "")
+    assert verdicts(tmp_path, both) == ["not run yet"]  # the weakest check decides
+    assert verdicts(tmp_path, Claim("c", "fig", (Solves("x", 1),), "")) == ["reproduced"]
+    assert verdicts(tmp_path, Claim("c", "nowhere", (Solves("x", 1),), "")) == ["not run yet"]
+
+
+def test_the_shipped_claims_render_before_any_run(tmp_path):
+    out = write_claims(tmp_path, tmp_path / "claims.md", "priorzoo claims")
+    text = out.read_text()
+    table = pd.read_csv(tmp_path / "claims.csv")
+    assert len(table) >= 10 and set(table.verdict) == {"not run yet"}
+    assert text.count("| **not run yet** |") == len(table) and "Rendered by `priorzoo claims`" in text
+    for figure in ("fig2", "fig3", "fig5", "fig6"):
+        assert f"[{figure}]({figure}/report/README.md)" in text
+
+
+def test_cli_refuses_a_missing_reports_folder(tmp_path):
+    res = run_cli("claims", "--reports", str(tmp_path / "nowhere"))
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert res.stderr.strip().splitlines() == [f"error: --reports: '{tmp_path / 'nowhere'}' is not a directory"]
+    res = run_cli("claims", "--reports", str(tmp_path))
+    assert res.returncode == 0 and (tmp_path / "claims.md").is_file(), res.stderr[-2000:]
