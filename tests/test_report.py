@@ -227,3 +227,25 @@ def test_collect_meta():
     assert {"commit", "hardware", "date", "python", "torch"} <= set(meta)
     assert "CPU" in meta["hardware"] and "GPU" in meta["hardware"]
     assert meta["commit"].startswith("unknown") or len(meta["commit"].split("-")[0]) == 40
+
+
+def test_sweep_draws_variants_against_their_value(tmp_path, results):
+    """A suite's [sweep]: final success, frames to 90% (budget when never reached) and the prior
+    alone per swept variant, in the order of the values; a variant without runs is left out."""
+    df = results.copy()
+    df["policy"] = df.variant.map({"A": "discretized", "C": "discretized-20", "B": "discretized-50"})
+    lines = pd.DataFrame([dict(task=t, name=f"alone: {p}", success_rate=s)
+                          for p, s in (("discretized", 0.5), ("discretized-20", 0.3), ("discretized-50", 0.1))
+                          for t in ("t1", "t2")])  # fmt: skip
+    sweep = ("noise (%)", {"B": 50, "A": 0, "C": 20, "absent": 80})
+    readme = write_report(df, tmp_path / "rep", lines, n_boot=300, sweep=sweep)
+    table = pd.read_csv(tmp_path / "rep" / "sweep.csv")
+    assert list(table.variant) == ["A", "C", "B"] and list(table.value) == [0, 20, 50]
+    np.testing.assert_allclose(table.final, [1.0, 0.9, (0.5 + 0.4 + 0.3 + 0.2 + 0.5 + 0.1) / 6], rtol=1e-5)  # CSV: 6 digits
+    assert list(table.frames_to_90) == [20_000, 30_000, 50_000] and list(table.reached_90) == [2, 2, 0]
+    np.testing.assert_allclose(table.prior_alone, [0.5, 0.3, 0.1])
+    assert (table.final_low <= table.final).all() and (table.final <= table.final_high).all()
+    text = readme.read_text()
+    assert "## Sweep" in text and "](sweep.png)" in text and "| 0 of 2 " in text
+    assert (tmp_path / "rep" / "sweep.png").is_file() and (tmp_path / "rep" / "sweep.pdf").is_file()
+    assert "## Sweep" not in write_report(df, tmp_path / "plain", lines, n_boot=300).read_text()

@@ -14,6 +14,8 @@
     name = "DrQ-v2 3x frames"; method = "drqv2"; tasks = ["door-open"]; frames_factor = 3
     [[lines]]                       # more priors evaluated alone, drawn as horizontal lines
     spec = "policy=expert"          # (every policy prior a run uses gets its line anyway)
+    [sweep]                         # variants that differ in one number: drawn against it
+    label = "noise (%)"; values = { "discretized" = 0, "discretized-50" = 50 }
 
 A scale may also set eval_every, eval_episodes and any other TrainConfig field under `train`.
 Priors of FAC variants resolve in this order, later wins: the method's defaults, the suite's
@@ -70,6 +72,14 @@ class Scale:
 
 
 @dataclass(frozen=True)
+class Sweep:
+    """Variants that differ in one number, drawn against it in the report (priorzoo.report.sweep)."""
+
+    label: str  # the x axis, e.g. "uniform noise in the discretized policy (%)"
+    values: dict[str, float]  # variant name -> its value
+
+
+@dataclass(frozen=True)
 class Suite:
     name: str
     description: str
@@ -77,6 +87,7 @@ class Suite:
     variants: tuple[Variant, ...]
     defaults: tuple[str, ...] = ()
     lines: tuple[str, ...] = ()
+    sweep: Sweep | None = None
 
 
 @dataclass(frozen=True)
@@ -147,9 +158,10 @@ def load_suite(name_or_path: str) -> Suite:
         variants = tuple(Variant(**{**v, "priors": tuple(v.get("priors", ())),
                                     **({"tasks": tuple(v["tasks"])} if "tasks" in v else {})})
                          for v in raw["variants"])  # fmt: skip
+        sweep = Sweep(raw["sweep"]["label"], dict(raw["sweep"]["values"])) if "sweep" in raw else None
         suite = Suite(raw.get("name", path.stem), raw.get("description", ""), scales, variants,
                       tuple(raw.get("defaults", {}).get("priors", ())),
-                      tuple(line["spec"] for line in raw.get("lines", ())))  # fmt: skip
+                      tuple(line["spec"] for line in raw.get("lines", ())), sweep)  # fmt: skip
     except (KeyError, TypeError) as e:
         raise UsageError(f"suite file '{path}' is malformed: {e}") from None
     for scale_name, scale in suite.scales.items():
@@ -167,6 +179,11 @@ def load_suite(name_or_path: str) -> Suite:
         for key in v.train:
             if key not in TRAIN_SETTINGS:
                 raise unknown(f"train setting in suite '{suite.name}' (variant '{v.name}')", key, TRAIN_SETTINGS)
+    for name, value in (suite.sweep.values if suite.sweep else {}).items():
+        if name not in [v.name for v in suite.variants]:
+            raise unknown(f"variant in suite '{suite.name}' ([sweep] values)", name, [v.name for v in suite.variants])
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise UsageError(f"suite '{suite.name}', [sweep] value of '{name}' must be a number, got {value!r}")
     seen: dict[str, str] = {}  # variant slug -> name: each variant needs a directory of its own
     for v in suite.variants:
         if "," in v.name:  # `--variants a,b` could never name it

@@ -54,6 +54,7 @@ from priorzoo.report.stats import (
     threshold_column,
     validate_results,
 )
+from priorzoo.report.sweep import plot_sweep, sweep_table
 from priorzoo.report.videos import run_videos, still
 
 NOT_REACHED = "not reached"
@@ -332,13 +333,15 @@ def _warnings(df: pd.DataFrame) -> list[str]:
 def write_report(results: pd.DataFrame, out_dir: Path, prior_lines: pd.DataFrame | None = None,
                  meta: dict | None = None, *, variant_order: Sequence[str] | None = None,
                  frame: int | None = None, n_boot: int = 10_000, seed: int = 0,
-                 title: str | None = None, filmed: pd.DataFrame | None = None) -> Path:  # fmt: skip
+                 title: str | None = None, filmed: pd.DataFrame | None = None,
+                 sweep: tuple[str, dict[str, float]] | None = None) -> Path:  # fmt: skip
     """Write the figures, tables and README.md into `out_dir`; returns the README's path.
     `meta`: provenance shown at the top (command, commit, hardware, date, scale, and any other
     key; see `collect_meta`). `frame`: compare final success at this budget instead of each run's
     last evaluation. `variant_order`: legend and table order (default: first appearance).
     `filmed`: one run directory per suite, task and variant (columns suite, task, variant, seed,
-    directory) whose evaluation videos the report shows as stills."""
+    directory) whose evaluation videos the report shows as stills. `sweep` (label, {variant:
+    value}): also draw those variants against their value (priorzoo.report.sweep)."""
     df = validate_results(results)
     pl = validate_prior_lines(prior_lines)
     out_dir = writable_dir(Path(out_dir), "report directory")
@@ -381,13 +384,37 @@ def write_report(results: pd.DataFrame, out_dir: Path, prior_lines: pd.DataFrame
     (out_dir / "improvement.md").write_text(f"# Probability of improvement\n\n{imp_md}\n")
 
     videos_md = _videos_md(filmed, out_dir, suites, variants)
+    sweep_md = _sweep_md(df, pl, out_dir, sweep, n_boot, seed) if sweep is not None else None
     readme = out_dir / "README.md"
     readme.write_text(_readme(df, pl, meta or {}, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, title,
-                              videos_md))  # fmt: skip
+                              videos_md, sweep_md))  # fmt: skip
     return readme
 
 
-def _readme(df, pl, meta, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, title, videos_md=None) -> str:
+def _sweep_md(df: pd.DataFrame, pl: pd.DataFrame | None, out_dir: Path, sweep: tuple[str, dict[str, float]],
+              n_boot: int, seed: int) -> str | None:  # fmt: skip
+    """sweep.png/.pdf and sweep.csv; the README's section (None: no swept variant has runs)."""
+    label, values = sweep
+    table = sweep_table(df, pl, values, n_boot=n_boot, seed=seed)
+    if table.empty:
+        return None
+    save_figure(plot_sweep(table, label), out_dir / "sweep")
+    table.to_csv(out_dir / "sweep.csv", index=False, float_format="%.6g")
+    shown = pd.DataFrame({
+        label: table["value"].map(lambda v: f"{v:g}"), "variant": table["variant"].map(_escape),
+        "final success": [_ci(p, lo, hi) for p, lo, hi in zip(table.final, table.final_low, table.final_high)],
+        "frames to 90% (mean over tasks)": table["frames_to_90"].map(frames_label),
+        "tasks at 90%": [f"{r} of {n}" for r, n in zip(table.reached_90, table.n_tasks)],
+        "prior alone": table["prior_alone"].map(lambda x: "-" if pd.isna(x) else f"{x:.2f}"),
+    })  # fmt: skip
+    return (f"![Sweep](sweep.png)\n\nFinal success: mean over every run with a 95% stratified-bootstrap interval; "
+            "frames to 90%: the seed-mean curve's first evaluation at 90%, averaged over tasks, a task that never "
+            "gets there counting as its budget; prior alone: the variant's policy prior executed on its own, mean "
+            f"over the same tasks. [PDF](sweep.pdf), [CSV](sweep.csv)\n\n{_md(shown)}")
+
+
+def _readme(df, pl, meta, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, title, videos_md=None,
+            sweep_md=None) -> str:  # fmt: skip
     n_runs = len(df[["suite", "task", "variant", "seed"]].drop_duplicates())
     seeds = df.groupby(CURVE_KEY)["seed"].nunique()
     seeds_txt = str(seeds.min()) if seeds.min() == seeds.max() else f"{seeds.min()}-{seeds.max()}"
@@ -424,6 +451,8 @@ def _readme(df, pl, meta, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, 
         L += ["## Evaluation videos", "", "The filmed episode (the first of each evaluation) of one seed per task and "
               "variant, at its first and its last evaluation: four frames from reset to the horizon; the bar turns "
               "green at the steps where the task is solved. Click a still for its MP4.", "", videos_md, ""]  # fmt: skip
+    if sweep_md:
+        L += ["## Sweep", "", sweep_md, ""]
     L += ["## Variants", "", _by_suite(df, suites, lambda d: _variants_md(d, variants)), ""]
     if pl is not None and len(pl):
         tab = pl.copy()
