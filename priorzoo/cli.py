@@ -220,6 +220,18 @@ def figures(
     print(f"report: {write_bench_report(results, out=out or Path('reports') / 'figures', finished=finished)}")
 
 
+@app.command("export-oracle")
+def export_oracle_cmd(
+    run: Annotated[Path, typer.Argument(help="a run directory of `priorzoo train --obs state`")],
+    out: Annotated[Path, typer.Option(help="where the oracle goes, e.g. reports/oracles/drawer-open")],
+) -> None:
+    """Keep a trained state agent as an oracle value prior (`value=oracle@OUT`): its actor and
+    critic and their calibration, ~1 MB, without the optimiser state and replay of the run."""
+    from priorzoo.priors.value import export_oracle
+
+    print(f"oracle: {export_oracle(run, out).parent}")
+
+
 @app.command()
 def claims(
     reports: Annotated[Path, typer.Option(help="the folder holding one bench directory per figure")] = Path("reports"),

@@ -51,18 +51,23 @@ def read_run(run_dir: Path):
     return cfg, ckpt_path
 
 
-def load_agent(run_dir: Path):
-    """(config, agent) of a `priorzoo train` run directory, the agent loaded strictly and safely
-    on the CPU."""
+def cpu_agent(cfg):
+    """A fresh agent of a run's config, on the CPU (to load a checkpoint into)."""
     import dataclasses
 
     from priorzoo.agent import make_agent
     from priorzoo.envs import ACTION_DIM
     from priorzoo.methods import get_method
 
+    return make_agent(get_method(cfg.method).agent, dataclasses.replace(cfg.agent, device="cpu"), obs_shape(cfg),
+                      ACTION_DIM)  # fmt: skip
+
+
+def load_agent(run_dir: Path):
+    """(config, agent) of a `priorzoo train` run directory, the agent loaded strictly and safely
+    on the CPU."""
     cfg, ckpt_path = read_run(run_dir)
-    agent = make_agent(get_method(cfg.method).agent, dataclasses.replace(cfg.agent, device="cpu"),
-                       obs_shape(cfg), ACTION_DIM)  # fmt: skip
+    agent = cpu_agent(cfg)
     try:
         agent.load_state_dict(torch.load(ckpt_path, weights_only=True, map_location="cpu")["agent"])
     except (RuntimeError, ValueError, KeyError) as e:

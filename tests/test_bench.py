@@ -134,22 +134,24 @@ def test_shipped_suite_expands(name, scale):
 
 def test_fig5_needs_its_oracles(tmp_path, monkeypatch):
     """fig5's oracle variant reads reports/oracles/<task>: without it a clean one-line error;
-    with it (empty folders are enough to expand; training would load them) one oracle per task."""
+    with it (empty folders are enough to expand; training would load them) one oracle per task
+    it runs on."""
     monkeypatch.chdir(tmp_path)
     suite = load_suite("fig5")
     for scale in SCALES:
         with pytest.raises(UsageError) as e:
             expand(suite, scale)
-        one_line_error(e, f"reports/oracles/{suite.scales[scale].tasks[0]}", "not found")
+        one_line_error(e, "reports/oracles/button-press-topdown", "not found")  # its first task
     for task in PAPER_TASKS:
         (tmp_path / "reports" / "oracles" / task).mkdir(parents=True)
     for scale in SCALES:
         runs = expand(suite, scale)
         sc = suite.scales[scale]
-        assert len(runs) == len(sc.tasks) * 7 * sc.seeds
         oracle = [r for r in runs if r.variant == "oracle value"]
+        with_oracle = [t for t in sc.tasks if t != "bin-picking"]  # no FAC run solved it yet
+        assert len(runs) == (len(sc.tasks) * 6 + len(with_oracle)) * sc.seeds
         assert {r.task: r.config.priors["value"] for r in oracle} == \
-            {t: f"value=oracle@reports/oracles/{t}" for t in sc.tasks}  # fmt: skip
+            {t: f"value=oracle@reports/oracles/{t}" for t in with_oracle}  # fmt: skip
         others = [r for r in runs if r.variant != "oracle value"]
         assert {r.config.priors["value"] for r in others} == {"value=goal-distance"}  # the suite's [defaults]
 

@@ -215,3 +215,24 @@ def test_oracle_value_wrong_task_or_dir(tiny_run, tmp_path):
         build_prior(f"value=oracle@{run}", get_task("drawer-open"), 0)
     with pytest.raises(UsageError, match="not a run directory"):
         build_prior(f"value=oracle@{tmp_path}", get_task("drawer-close"), 0)
+
+
+def test_exported_oracle_is_the_run_s_oracle(task, tiny_run, tmp_path):
+    """`priorzoo export-oracle` keeps the actor, critic and calibration: the same values as the
+    run directory's oracle from ~1 MB of files; a mismatched weights file is refused in one line."""
+    from conftest import run_cli
+    from safetensors.torch import load_file, save_file
+
+    _, _, run = tiny_run
+    res = run_cli("export-oracle", str(run), "--out", str(tmp_path / "oracle"))
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert sorted(p.name for p in (tmp_path / "oracle").iterdir()) == ["config.json", "oracle.json", "oracle.safetensors"]
+    states = np.concatenate([np.load(f)["state"] for f in sorted((run / "replay").glob("*.npz"))])
+    alone = build_prior(f"value=oracle-5@{run}", task, 0)({"state": states})
+    exported = build_prior(f"value=oracle-5@{tmp_path / 'oracle'}", task, 0)({"state": states})
+    np.testing.assert_array_equal(exported, alone)
+    weights = load_file(str(tmp_path / "oracle" / "oracle.safetensors"))
+    save_file({k: v for k, v in weights.items() if not k.startswith("critic.q2.")}, str(tmp_path / "oracle" / "oracle.safetensors"))
+    with pytest.raises(UsageError, match="does not match its config") as e:
+        build_prior(f"value=oracle@{tmp_path / 'oracle'}", task, 0)
+    assert "\n" not in str(e.value) and "q2" in str(e.value)
