@@ -343,7 +343,7 @@ def test_suite_mistakes(tmp_path):
             expand(suite, "cpu", **kwargs)
         one_line_error(e, words)
     runs = expand(suite, "cpu", tasks=("drawer-open", "drawer-open", "door-open"))  # a task named twice runs once
-    assert len(runs) == len({r.label for r in runs}) == 2 * 4 * 2
+    assert len(runs) == len({r.label for r in runs}) == 2 * len(suite.variants) * suite.scales["cpu"].seeds
 
 
 def test_bench_cli_usage_error():
