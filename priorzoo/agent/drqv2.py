@@ -59,8 +59,8 @@ def resolve_device(name: str) -> torch.device:
 class RandomShift(nn.Module):
     """DrQ's augmentation: pad by `pad` pixels (replicate) and crop back at offset `shift` (N, 2)
     = (x, y), per image. The crop is an integer translation, so it is computed as one: a gather
-    of clamped rows and columns, on the raw uint8 frames (DrQ-v2 pads the float batch and
-    resamples it bilinearly, which gives the same pixels for a third of our update's time)."""
+    of clamped rows and columns, on the raw uint8 frames. DrQ-v2 pads the float batch and
+    resamples it bilinearly: the same pixels, at ~30% of a small pixel update's time here."""
 
     def __init__(self, pad: int = 4) -> None:
         super().__init__()

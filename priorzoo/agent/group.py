@@ -1,7 +1,8 @@
 """Layers with a leading member dimension: G runs' networks trained side by side in one process.
 
 A run alone is a group of one. Every weight is stored as (G, *shape of the plain torch layer's
-weight) and every activation as (G, B, ...). Member i's numbers never meet another member's: its
+weight) and every activation as (G, B, ...), except inside a stack of convolutions, which runs on
+`fold`ed images (B, G*C, H, W). Member i's numbers never meet another member's: its
 matmul is slice i of one batched matmul (bit-identical to that slice computed alone: checked in
 tests/test_group.py), its normalisations and losses reduce over its own batch only, and its
 random numbers come from its own generator. So a seed trained in a group gives the results of

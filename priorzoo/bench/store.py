@@ -51,8 +51,9 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
     """Copy into OUT the finished runs of other benches (`roots`, searched recursively) that have
     the same configuration (task, seed, run_id) as a run of this bench not started yet; returns
     how many. Rows past where a run of this bench's frames stops are left out (a source extended
-    to 200k frames is the same run at 100k), its config.json is this run's, and run.json says where it came from: the
-    copy reads as if trained here, so a configuration two suites share is computed once."""
+    to 200k frames is the same run at 100k), its config.json is this run's, and its run.json says
+    where it came from: the copy reads as if trained here, so a configuration two suites share is
+    computed once."""
     found: dict[tuple[str, int, str], Path] = {}
     for root in roots:
         for meta_path in sorted(Path(root).glob("**/run.json")):

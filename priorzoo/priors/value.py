@@ -82,9 +82,10 @@ def load_exported(source: Path):
     meta = json.loads((source / ORACLE_META).read_text())
     cfg = TrainConfig.from_dict(json.loads((source / CONFIG).read_text()))
     agent, weights = cpu_agent(cfg), load_file(str(source / ORACLE_WEIGHTS))
+    held = {k.split(".", 1)[0] for k in weights}
+    if held != set(ORACLE_PARTS):
+        raise UsageError(f"'{source / ORACLE_WEIGHTS}' holds {sorted(held)}, expected {list(ORACLE_PARTS)}")
     try:
-        if {k.split(".", 1)[0] for k in weights} != set(ORACLE_PARTS):
-            raise RuntimeError(f"it holds {sorted({k.split('.', 1)[0] for k in weights})}, expected {list(ORACLE_PARTS)}")
         for part in ORACLE_PARTS:
             state = {k.split(".", 1)[1]: v for k, v in weights.items() if k.startswith(f"{part}.")}
             group.load_member_state(getattr(agent, part), 0, state)
