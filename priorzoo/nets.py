@@ -5,7 +5,10 @@ DownsampleModel   84x84 image(s) -> C x 2 x 2: a stride-2 conv to C planes (42x4
                   AvgPool(3, 2, pad 1) -> 21x21, AvgPool(5, 3, pad 1) -> 7x7, AvgPool(4, 3) -> 2x2.
                   The paper's size is C = 128 (a 512-d flattened output); `cpu` is C = 32.
 InverseDynamics   rho(o_t, o_{t+1}) -> a_t: both frames stacked on channels (6 x 84 x 84),
-                  downsample, flatten, MLP 4C -> 64 -> 64 -> 4.
+                  downsample, flatten, MLP 4C -> 64 -> 64 -> 4. `window` > 2 widens the input
+                  to the frames o_{t-w/2+1} .. o_{t+w/2} around the transition (3w channels):
+                  Meta-World's hand lags its action, so most of a_t shows in later frames
+                  (benchmarks/idm_ceiling.py).
 TaskConditioned   M(o | task): downsample one frame, flatten, concat the task one-hot,
                   MLP 4C + n_tasks -> 64 -> 64 -> out. The distilled policy (out 4) and the
                   success classifier (out 1, a logit) are this network.
@@ -38,6 +41,12 @@ def check_size(size: str) -> int:
     if size not in SIZES:
         raise UsageError(f"unknown size '{size}'; accepted: {', '.join(SIZES)}")
     return SIZES[size]
+
+
+def check_window(window: int) -> int:
+    if window < 2 or window % 2:
+        raise UsageError(f"an inverse dynamics window of {window} frames; accepted: an even number >= 2")
+    return window
 
 
 class ResidualBlock(nn.Module):
@@ -79,14 +88,16 @@ def mlp_head(in_dim: int, out_dim: int) -> nn.Sequential:
 
 
 class InverseDynamics(nn.Module):
-    def __init__(self, channels: int) -> None:
+    def __init__(self, channels: int, window: int = 2) -> None:
         super().__init__()
-        self.downsample = DownsampleModel(6, channels)
+        self.window = check_window(window)
+        self.downsample = DownsampleModel(3 * window, channels)
         self.head = mlp_head(self.downsample.out_dim, ACTION_DIM)
 
-    def forward(self, frames: torch.Tensor, next_frames: torch.Tensor) -> torch.Tensor:
-        """(B, 3, 84, 84) o_t and o_{t+1} -> (B, 4) a_t in [-1, 1]."""
-        return torch.tanh(self.head(self.downsample(torch.cat([frames, next_frames], dim=1))))
+    def forward(self, windows: torch.Tensor) -> torch.Tensor:
+        """(B, 3 * window, 84, 84) frames o_{t-window/2+1} .. o_{t+window/2} stacked on channels
+        -> (B, 4) a_t in [-1, 1]."""
+        return torch.tanh(self.head(self.downsample(windows)))
 
 
 class TaskConditioned(nn.Module):
@@ -119,7 +130,7 @@ def build_network(arch: dict) -> nn.Module:
     if network not in NETWORKS or not isinstance(channels, int):
         raise UsageError(f"arch {arch} names no known network ({', '.join(NETWORKS)}) with integer channels")
     if network == "idm":
-        return InverseDynamics(channels)
+        return InverseDynamics(channels, int(arch.get("window", 2)))  # checkpoints before windows: 2
     if network == "vip":
         return GoalEmbedding(channels, int(arch["embed_dim"]))
     return TaskConditioned(channels, int(arch["n_tasks"]), ACTION_DIM if network == "policy" else 1)

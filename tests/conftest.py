@@ -124,3 +124,11 @@ def tiny_run(tmp_path_factory):
 def pytest_configure(config):
     # Meta-World's scripted policies warn on every construction; not ours to fix
     config.addinivalue_line("filterwarnings", "ignore:Constant\\(s\\) may be too high:UserWarning")
+
+
+def one_line_error(e: pytest.ExceptionInfo, *words: str) -> str:
+    msg = str(e.value)
+    assert "\n" not in msg, msg
+    for w in words:
+        assert w in msg, msg
+    return msg

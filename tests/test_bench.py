@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import ROOT, popen_cli, run_cli, subprocess_env
+from conftest import ROOT, one_line_error, popen_cli, run_cli, subprocess_env
 
 from priorzoo.bench.executors import execute, ray_runtime_env, run_tracking
 from priorzoo.bench.monitor import BenchMonitor
@@ -91,14 +91,6 @@ def reference(suites, tmp_path_factory) -> Path:
     assert "3 runs, 0 already finished, 3 to run" in res.stdout, res.stdout
     (out.parent / "stdout.txt").write_text(res.stdout)
     return out
-
-
-def one_line_error(e: pytest.ExceptionInfo, *words: str) -> str:
-    msg = str(e.value)
-    assert "\n" not in msg, msg
-    for w in words:
-        assert w in msg, msg
-    return msg
 
 
 def assert_cli_usage_error(res: subprocess.CompletedProcess, *words: str) -> str:
@@ -293,6 +285,10 @@ def test_reuse_copies_the_same_configuration_from_another_bench(reference, tmp_p
     assert reuse_finished(later, tmp_path / "b1", [reference], log=lambda _: None) == len(later)
     assert all(is_finished(r, r.directory(tmp_path / "b1")) for r in later)
     assert {last_eval(r.directory(tmp_path / "b1")) for r in later} == {2 * EVAL_EVERY}
+    # runs stopped short of the new frames are extended by the copy, unless a checkpoint resumes them
+    (later[0].directory(out) / CHECKPOINT).write_bytes(b"")
+    assert reuse_finished(later, out, [reference], log=lambda _: None) == len(later) - 1
+    assert [last_eval(r.directory(out)) for r in later] == [EVAL_EVERY] + [2 * EVAL_EVERY] * (len(later) - 1)
     res = run_cli("bench", str(path), "--out", str(tmp_path / "b2"), "--scale", "cpu", "--frames", str(EVAL_EVERY),
                   "--reuse", str(reference.parent), "--variants", "FAC", "--prior", "policy=discretized-50",
                   "--workers", "1", "--video-every", "0")  # fmt: skip

@@ -103,6 +103,7 @@ BAD_INPUT = [
     (("distill", "data", "--out", "{file}/data"), ("cannot write to data directory", "Not a directory")),
     (("distill", "idm", "--epochs", "0"), ("--epochs 0", ">= 1")),
     (("distill", "idm", "--lr", "0"), ("--lr 0", "> 0")),
+    (("distill", "idm", "--window", "3"), ("window of 3 frames", "an even number >= 2")),
     (("distill", "idm", "--val-fraction", "1"), ("--val-fraction 1", "excluding 1")),
     (("distill", "idm", "--out", "{file}/idm"), ("cannot write to checkpoint folder",)),
     (("distill", "vip", "--gamma", "0"), ("--gamma 0", "0 to 1 (excluding 0)")),

@@ -10,12 +10,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import ROOT, subprocess_env
+from conftest import ROOT, one_line_error, subprocess_env
 
 from priorzoo.cards import check_cards
 from priorzoo.checkpoint import find_checkpoints, read_config
 from priorzoo.distill.data import EpisodeRecord, load_episodes, split_episodes
-from priorzoo.distill.idm import IDMSettings, PairBatches, action_errors, idm_loss, label_actions, load_idm, run_idm
+from priorzoo.distill.idm import (
+    IDMSettings,
+    WindowBatches,
+    action_errors,
+    idm_loss,
+    label_actions,
+    load_idm,
+    run_idm,
+    window_indices,
+)
 from priorzoo.distill.indomain_vip import VIPSettings, run_vip, vip_loss
 from priorzoo.distill.policy import PolicySettings, run_policy
 from priorzoo.distill.report import LEARNED, write_quality_report
@@ -23,7 +32,7 @@ from priorzoo.distill.success import SuccessSettings, choose_threshold, run_succ
 from priorzoo.distill.training import FitSettings, fit
 from priorzoo.distill.videos import load_videos
 from priorzoo.errors import UsageError
-from priorzoo.nets import GoalEmbedding, InverseDynamics
+from priorzoo.nets import GoalEmbedding, InverseDynamics, build_network
 from priorzoo.paths import SHIPPED_DIR
 from priorzoo.priors import build_prior
 from priorzoo.tasks import get_task
@@ -121,21 +130,23 @@ def test_policy_success_vip_load_through_the_registry(tiny_data, tiny_idm, tmp_p
         build_prior(f"policy=distilled@{policy}", task, seed=0)
 
 
-def synthetic_episodes(n: int, steps: int, seed: int) -> list[EpisodeRecord]:
-    """A textured image whose colour channel c brightens by 40 * a_c per step (a_3 = 0): an
-    inverse dynamics problem with a known answer."""
+def synthetic_episodes(n: int, steps: int, seed: int, lag: int = 0) -> list[EpisodeRecord]:
+    """A textured image whose colour channel c brightens by 40 * a_c per step (a_3 = 0), `lag`
+    steps after the action (as Meta-World's hand trails its action): an inverse dynamics problem
+    with a known answer."""
     rng = np.random.default_rng(seed)
     episodes = []
     for e in range(n):
         texture = rng.integers(-30, 31, (3, 84, 84))
         level = rng.uniform(80, 176, 3)
         actions, frames = np.zeros((steps, 4), np.float32), []
+        actions[:, :3] = rng.uniform(-1, 1, (steps, 3))
         for t in range(steps + 1):
             frames.append((texture + level[:, None, None]).clip(0, 255).astype(np.uint8))
-            if t < steps:
-                a = rng.uniform(-1, 1, 3)
-                a = np.where((level + 40 * a < 40) | (level + 40 * a > 215), -a, a)  # stay in range
-                actions[t, :3], level = a, level + 40 * a
+            if lag <= t < steps + lag and t < steps:
+                a = actions[t - lag, :3]
+                a[:] = np.where((level + 40 * a < 40) | (level + 40 * a > 215), -a, a)  # stay in range
+                level = level + 40 * a
         episodes.append(EpisodeRecord("synthetic", "noisy", e, np.stack(frames), np.zeros((steps + 1, 39), np.float32),
                                       actions, np.zeros(steps + 1, np.float32)))  # fmt: skip
     return episodes
@@ -145,7 +156,7 @@ def train_synthetic(work: Path, stop_after: int | None = None) -> tuple[InverseD
     torch.manual_seed(0)
     model = InverseDynamics(8)  # fewer planes than any shipped size: the loop, not the capacity, is tested
     settings = FitSettings(epochs=6, lr=1e-2, batch_size=32)
-    result = fit(model, PairBatches(synthetic_episodes(8, 32, 0), shift=2), idm_loss, settings, work,
+    result = fit(model, WindowBatches(synthetic_episodes(8, 32, 0), shift=2), idm_loss, settings, work,
                  label="synthetic", fingerprint={"test": 1}, stop_after=stop_after, progress=False)  # fmt: skip
     return model, result
 
@@ -167,9 +178,35 @@ def test_idm_learns_a_synthetic_mapping_and_resumes_exactly(tmp_path):
         assert torch.equal(a, b), k
     assert rest.epoch_losses == result.epoch_losses
     with pytest.raises(UsageError, match="other settings"):  # another learning rate: not this training
-        fit(InverseDynamics(8), PairBatches(synthetic_episodes(8, 32, 0), 0), idm_loss,
+        fit(InverseDynamics(8), WindowBatches(synthetic_episodes(8, 32, 0), 0), idm_loss,
             FitSettings(epochs=6, lr=1e-3, batch_size=32), tmp_path / "b", label="x",
             fingerprint={"test": 1})  # fmt: skip
+
+
+def test_window_indices_clip_to_the_episode():
+    assert window_indices(3, 2).tolist() == [[0, 1], [1, 2], [2, 3]]
+    assert window_indices(3, 4).tolist() == [[0, 0, 1, 2], [0, 1, 2, 3], [1, 2, 3, 3]]
+    with pytest.raises(UsageError) as e:
+        InverseDynamics(8, window=3)
+    one_line_error(e, "window of 3 frames", "an even number >= 2")
+    assert build_network({"network": "idm", "channels": 8}).window == 2  # checkpoints made before windows
+    assert build_network({"network": "idm", "channels": 8, "window": 4}).window == 4
+
+
+def test_a_window_reads_actions_that_show_a_step_late(tmp_path):
+    """When a_t moves the image only between o_{t+1} and o_{t+2}, (o_t, o_{t+1}) holds nothing of
+    it; a 4-frame window (o_{t-1} .. o_{t+2}) does."""
+    train, val = synthetic_episodes(8, 32, 0, lag=1), synthetic_episodes(2, 32, 1, lag=1)
+    truth = np.concatenate([ep.actions for ep in val])
+    chance = float(np.mean((truth - np.concatenate([ep.actions for ep in train]).mean(0)) ** 2))
+    mse = {}
+    for window in (2, 4):
+        torch.manual_seed(0)
+        model = InverseDynamics(8, window)
+        fit(model, WindowBatches(train, 2, window), idm_loss, FitSettings(epochs=12, lr=3e-3, batch_size=32),
+            tmp_path / f"w{window}", label="lag", fingerprint={"window": window}, progress=False)  # fmt: skip
+        mse[window] = action_errors(np.concatenate([label_actions(model, ep.frames) for ep in val]), truth)["mse"]
+    assert mse[4] < 0.6 * chance and mse[2] > 0.9 * chance, (mse, chance)
 
 
 def test_vip_loss_prefers_embeddings_ordered_by_progress():

@@ -22,7 +22,7 @@ import pandas as pd
 from priorzoo.bench.suite import RunSpec, run_directory
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
-from priorzoo.rundir import CONFIG, EVAL_CSV, TRAIN_CSV
+from priorzoo.rundir import CHECKPOINT, CONFIG, EVAL_CSV, TRAIN_CSV
 
 RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "return", "wall_time",
                   "obs", "method", "policy", "value", "success", "run_id", "sources"]  # fmt: skip
@@ -49,11 +49,12 @@ def is_finished(run: RunSpec, directory: Path) -> bool:
 
 def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Callable[[str], None] = print) -> int:
     """Copy into OUT the finished runs of other benches (`roots`, searched recursively) that have
-    the same configuration (task, seed, run_id) as a run of this bench not started yet; returns
-    how many. Rows past where a run of this bench's frames stops are left out (a source extended
-    to 200k frames is the same run at 100k), its config.json is this run's, and its run.json says
-    where it came from: the copy reads as if trained here, so a configuration two suites share is
-    computed once."""
+    the same configuration (task, seed, run_id) as a run of this bench that is not started, or
+    stopped short of this bench's frames with no checkpoint to resume from (a committed 100k run
+    asked for at 200k); returns how many. Rows past where a run of this bench's frames stops are
+    left out (a source extended to 200k frames is the same run at 100k), its config.json is this
+    run's, and its run.json says where it came from: the copy reads as if trained here, so a
+    configuration two suites share is computed once."""
     found: dict[tuple[str, int, str], Path] = {}
     for root in roots:
         for meta_path in sorted(Path(root).glob("**/run.json")):
@@ -63,16 +64,17 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
     copied = 0
     for run in runs:
         source, target = found.get((run.task, run.seed, run.run_id)), run.directory(out)
-        if source is None or source.resolve() == target.resolve() or (target / EVAL_CSV).exists():
+        if source is None or source.resolve() == target.resolve():
             continue
-        if not is_finished(run, source):
+        if (target / CHECKPOINT).exists() or is_finished(run, target):
+            continue  # it resumes, or is done, where it is
+        evals = pd.read_csv(source / EVAL_CSV)
+        if evals.empty or int(evals.frame.max()) < run.config.frames:
             continue
         # a run stops at its first evaluation at or past its frames (episodes need not end on them)
-        frames = pd.read_csv(source / EVAL_CSV).frame
-        end = int(frames[frames >= run.config.frames].min())
+        end = int(evals.frame[evals.frame >= run.config.frames].min())
         target.mkdir(parents=True, exist_ok=True)
-        for name in (EVAL_CSV, TRAIN_CSV):
-            rows = pd.read_csv(source / name)
+        for name, rows in ((EVAL_CSV, evals), (TRAIN_CSV, pd.read_csv(source / TRAIN_CSV))):
             atomic_write(target / name, lambda tmp, rows=rows: rows[rows.frame <= end].to_csv(tmp, index=False))
         atomic_write(target / CONFIG, run.config.dumps())
         meta = json.loads((source / "run.json").read_text())

@@ -4,7 +4,7 @@ The paper's recipe (sections 4.3, 5.1, appendix A.1 and A.3), on CPU-sized data:
 
     data     rendered rollouts of the 8 tasks: the scripted expert with action noise (the
              stand-in for Seer's generated videos) and random actions      (data.py)
-    idm      inverse dynamics model rho(o_t, o_{t+1}) -> a_t               (idm.py)
+    idm      inverse dynamics model rho(o_t, o_{t+1}) -> a_t, or a wider window (idm.py)
     policy   videos -> IDM pseudo-actions -> multi-task M_pi(o | T)        (policy.py)
     success  frames + ground-truth success -> M_R(o | T), threshold chosen on held-out data
     vip      the VIP objective on the task videos -> phi for -||phi(o) - phi(g)||  (indomain_vip.py)

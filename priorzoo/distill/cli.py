@@ -55,6 +55,12 @@ def _settings(cls, options: dict):
     return cls(**given)
 
 
+def _window(value: int | None) -> int | None:
+    from priorzoo.nets import check_window
+
+    return value if value is None else check_window(value)
+
+
 def _start(threads: int) -> None:
     import torch
 
@@ -90,9 +96,11 @@ def idm(
     size: Size = None, epochs: Epochs = None, batch_size: BatchSize = None, lr: Lr = None,
     weight_decay: WeightDecay = None, grad_clip: GradClip = None, shift: Shift = None,
     val_fraction: ValFraction = None, seed: Seed = None, bf16: Bf16 = False, device: Device = None,
+    window: Annotated[Optional[int], typer.Option(help="frames around each transition it reads: 2 is the "
+                                                       "paper's (o_t, o_{t+1}); even, >= 2", callback=_window)] = None,
     stop_after: StopAfter = None, threads: Threads = 1,
 ) -> None:  # fmt: skip
-    """Train the inverse dynamics model rho(o_t, o_{t+1}) -> a_t (Table 1: lr 1e-4, 50 epochs)."""
+    """Train the inverse dynamics model rho(o_t, o_{t+1}) -> a_t (Table 1: lr 1e-4, 50 epochs), or on a window."""
     options = dict(locals())  # the options only: taken before any import
     from priorzoo.distill.idm import IDMSettings, run_idm
 

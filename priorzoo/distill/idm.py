@@ -6,6 +6,10 @@ through and the wide action coverage of random play. Loss: MSE to the executed a
 error: whole episodes per task and source (`--val-fraction`), reported as MSE, per-dimension
 MAE (x, y, z, gripper) and the MSE of always predicting the training mean (chance).
 
+`window` > 2 (`--window`) reads the frames o_{t-w/2+1} .. o_{t+w/2} around the transition: in
+Meta-World the hand trails its action, so (o_t, o_{t+1}) holds little of a_t
+(reports/learned_priors/idm_ceiling.md).
+
 The checkpoint is a `component`-kind folder named `idm`: not a prior on its own (it needs the
 next frame) but the labeller that `priorzoo distill policy --idm PATH` reads.
 """
@@ -26,7 +30,7 @@ from priorzoo.distill.data import SOURCES, EpisodeRecord, load_episodes, read_ma
 from priorzoo.distill.pipeline import TrainSettings, chain, command, finite, ship
 from priorzoo.distill.training import FitResult, fit, predict, random_shift
 from priorzoo.errors import UsageError
-from priorzoo.nets import InverseDynamics, network_of
+from priorzoo.nets import InverseDynamics, check_window, network_of
 from priorzoo.paths import SHIPPED_IN_CHECKOUT
 
 DIMS = ("x", "y", "z", "gripper")
@@ -39,34 +43,47 @@ class IDMSettings(TrainSettings):
     sources: tuple[str, ...] = SOURCES
     epochs: int = 50  # Table 1
     lr: float = 1e-4  # Table 1
+    window: int = 2  # frames around the transition; the paper's IDM reads 2 (o_t, o_{t+1})
 
 
-class PairBatches:
-    """(o_t, o_{t+1}, a_t) of a set of episodes; both frames of a pair get the same shift."""
+def window_indices(steps: int, window: int) -> np.ndarray:
+    """(steps, window) indices of the frames around each transition t -> t+1 of an episode of
+    steps + 1 frames: t - window/2 + 1 .. t + window/2, clipped to the episode (its first and
+    last frames stand in for the ones it does not have)."""
+    offsets = np.arange(1 - window // 2, window // 2 + 1)
+    return np.clip(np.arange(steps)[:, None] + offsets[None], 0, steps)
 
-    def __init__(self, episodes: Sequence[EpisodeRecord], shift: int) -> None:
+
+def stack_windows(frames: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """(N, window) frame indices -> (N, 3 * window, H, W): each window's frames on channels."""
+    n, window = indices.shape
+    return frames[indices].reshape(n, window * frames.shape[1], *frames.shape[2:])
+
+
+class WindowBatches:
+    """(frame window, a_t) samples of a set of episodes; the frames of a window get the same shift."""
+
+    def __init__(self, episodes: Sequence[EpisodeRecord], shift: int, window: int = 2) -> None:
         if not episodes:
             raise UsageError("no episodes to train the inverse dynamics model on")
         self.frames = np.concatenate([ep.frames for ep in episodes])
         starts = np.cumsum([0] + [len(ep.frames) for ep in episodes[:-1]])
-        self.pairs = np.concatenate([s + np.arange(ep.steps) for s, ep in zip(starts, episodes)])
+        self.windows = np.concatenate([s + window_indices(ep.steps, window) for s, ep in zip(starts, episodes)])
         self.actions = np.concatenate([ep.actions for ep in episodes]).astype(np.float32)
-        self.size, self.shift = len(self.pairs), shift
+        self.size, self.shift = len(self.windows), shift
 
     def batch(self, indices: np.ndarray, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
-        i = self.pairs[indices]
-        both = random_shift(np.concatenate([self.frames[i], self.frames[i + 1]], axis=1), self.shift, rng)
-        return torch.from_numpy(both[:, :3]), torch.from_numpy(both[:, 3:]), torch.from_numpy(self.actions[indices])
+        windows = random_shift(stack_windows(self.frames, self.windows[indices]), self.shift, rng)
+        return torch.from_numpy(windows), torch.from_numpy(self.actions[indices])
 
 
-def idm_loss(model: InverseDynamics, frames: torch.Tensor, next_frames: torch.Tensor,
-             actions: torch.Tensor) -> torch.Tensor:  # fmt: skip
-    return F.mse_loss(model(frames, next_frames).float(), actions)
+def idm_loss(model: InverseDynamics, windows: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    return F.mse_loss(model(windows).float(), actions)
 
 
 def label_actions(model: InverseDynamics, frames: np.ndarray) -> np.ndarray:
     """Pseudo-actions of one video: (T, 3, 84, 84) frames -> (T-1, 4)."""
-    return predict(model, frames[:-1], frames[1:])
+    return predict(model, stack_windows(frames, window_indices(len(frames) - 1, model.window)))
 
 
 def action_errors(predicted: np.ndarray, actions: np.ndarray, prefix: str = "") -> dict:
@@ -81,9 +98,10 @@ def train_idm_network(train: Sequence[EpisodeRecord], settings: IDMSettings, fin
                       stop_after: int | None = None,
                       progress: bool = True) -> tuple[InverseDynamics, FitResult]:  # fmt: skip
     torch.manual_seed(settings.seed)
-    model = InverseDynamics(settings.channels)
-    result = fit(model, PairBatches(train, settings.shift), idm_loss, settings.fit_settings(), settings.work_dir,
-                 label="idm", fingerprint=fingerprint, stop_after=stop_after, progress=progress)  # fmt: skip
+    model = InverseDynamics(settings.channels, settings.window)
+    batches = WindowBatches(train, settings.shift, settings.window)
+    result = fit(model, batches, idm_loss, settings.fit_settings(), settings.work_dir, label="idm",
+                 fingerprint=fingerprint, stop_after=stop_after, progress=progress)  # fmt: skip
     return model, result
 
 
@@ -103,6 +121,12 @@ def evaluate_idm(model: InverseDynamics, train: Sequence[EpisodeRecord], val: Se
     return metrics
 
 
+def window_text(window: int) -> str:
+    if window == 2:
+        return "the frames o_t and o_{t+1}"
+    return f"the {window} frames o_{{t-{window // 2 - 1}}} .. o_{{t+{window // 2}}}"
+
+
 def load_idm(path: Path) -> tuple[InverseDynamics, dict]:
     return load_prior_checkpoint(path, COMPONENT, "idm", network_of)
 
@@ -110,10 +134,12 @@ def load_idm(path: Path) -> tuple[InverseDynamics, dict]:
 def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
     """Train (or resume) the IDM, measure it, write its checkpoint folder; None if stopped early."""
     settings.check_paths()
+    check_window(settings.window)
     manifest = read_manifest(settings.data)
     episodes = load_episodes(settings.data, settings.sources)
     train, val = split_episodes(episodes, settings.val_fraction)
-    arch = {"network": "idm", "channels": settings.channels, "size": settings.size, "image_size": 84}
+    arch = {"network": "idm", "channels": settings.channels, "size": settings.size, "image_size": 84,
+            "window": settings.window}  # fmt: skip
     actions = np.concatenate([ep.actions for ep in train])
     fingerprint = {"arch": arch, "data": manifest["command"], "shift": settings.shift,
                    "actions": hashlib.sha1(actions.tobytes()).hexdigest()}  # fmt: skip
@@ -124,9 +150,9 @@ def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool
     pairs = sum(ep.steps for ep in train)
     held = sum(ep.steps for ep in val)
     description = (
-        "Inverse dynamics model rho(o_t, o_{t+1}) -> a_t (the paper's appendix A.3 architecture at "
-        f"{settings.size} size: {settings.channels} planes). Not a prior by itself: it labels task "
-        "videos with pseudo-actions for `priorzoo distill policy --idm PATH`. "
+        f"Inverse dynamics model: a_t from {window_text(settings.window)} (the paper's appendix A.3 "
+        f"architecture at {settings.size} size: {settings.channels} planes). Not a prior by itself: it "
+        "labels task videos with pseudo-actions for `priorzoo distill policy --idm PATH`. "
         f"Data: {len(train)} training episodes ({pairs} frame pairs) of {', '.join(settings.sources)} "
         f"rollouts on {len(manifest['tasks'])} tasks, noise std {manifest['noise']:g} for the noisy "
         f"expert; {len(val)} held-out episodes ({held} pairs) measure the error. "

@@ -1,12 +1,13 @@
 """The distilled policy prior M_pi(o | T): task videos -> IDM pseudo-actions -> supervised policy.
 
 Section 4.3 / appendix A.3: videos of each task (the paper: 100 Seer videos per task, 1000 for
-bin-picking) are labelled frame by frame with the inverse dynamics model, a_t = rho(o_t, o_{t+1}),
-and one multi-task policy learns o_t, one-hot(T) -> a_t by regression (MSE, tanh output). Videos
-are a folder from any generator (priorzoo.distill.videos) or the noisy-expert episodes of a data
-directory; for the latter the true actions are known, so the pseudo-labels' own error is reported
-(`label_mse`), and the policy's error against the true actions (`val_true_mse`) beside its error
-against the labels it learned (`val_label_mse`).
+bin-picking) are labelled frame by frame with the inverse dynamics model, a_t = rho(o_t, o_{t+1})
+(or the wider frame window the IDM was trained on), and one multi-task policy learns
+o_t, one-hot(T) -> a_t by regression (MSE, tanh output). Videos are a folder from any generator
+(priorzoo.distill.videos) or the noisy-expert episodes of a data directory; for the latter the
+true actions are known, so the pseudo-labels' own error is reported (`label_mse`), and the
+policy's error against the true actions (`val_true_mse`) beside its error against the labels it
+learned (`val_label_mse`).
 """
 
 from __future__ import annotations
