@@ -245,6 +245,8 @@ def _run_ray(groups, runs, root, workers, address, monitor, pins, loggers) -> in
         import ray
     except ImportError:
         raise UsageError("--executor ray needs the 'ray' extra: pip install 'priorzoo[ray]'") from None
+    if address is None:  # a local instance: Ray nices its workers, so any other load would starve the runs
+        os.environ.setdefault("RAY_worker_niceness", "0")
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False, runtime_env=ray_runtime_env())
     threads = threads_per_worker(workers) if address is None else 1
     remote = ray.remote(num_cpus=threads)(run_group)
