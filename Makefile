@@ -1,5 +1,5 @@
 # The README's quick start: `make demo` and `make test` (each sets everything up first).
-.PHONY: setup demo test
+.PHONY: setup demo test reproduce
 
 setup:
 	bash scripts/setup.sh
@@ -9,3 +9,6 @@ demo: setup
 
 test: setup
 	MUJOCO_GL=egl .venv/bin/python -m pytest -q
+
+reproduce: setup  # the paper's figures at CPU scale; long, resumable (scripts/reproduce.sh)
+	bash scripts/reproduce.sh

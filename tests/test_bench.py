@@ -8,6 +8,7 @@ import fcntl
 import json
 import os
 import re
+import shlex
 import shutil
 import signal
 import subprocess
@@ -296,6 +297,16 @@ def test_reuse_copies_the_same_configuration_from_another_bench(reference, tmp_p
     res = run_cli("bench", str(path), "--out", str(tmp_path / "b3"), "--reuse", str(tmp_path / "nowhere"))
     assert_cli_usage_error(res, "--reuse", "nowhere", "not a directory")
     assert not (tmp_path / "b3").exists()
+
+def test_the_reproduction_script_names_real_suites_and_options():
+    """Each bench of scripts/reproduce.sh parses and expands: a dry run of it lists its runs."""
+    script = (ROOT / "scripts" / "reproduce.sh").read_text().splitlines()
+    benches = [shlex.split(line.replace('"$workers"', "2"))[1:] for line in script if line.startswith("pz bench ")]
+    assert len(benches) >= 6
+    for args in benches:
+        res = run_cli(*args, "--dry-run")
+        assert res.returncode == 0 and " runs -> reports/" in res.stdout, (args, res.stdout[-500:], res.stderr[-1000:])
+
 
 def test_unknown_names_are_one_line_errors(suites):
     with pytest.raises(UsageError) as e:
