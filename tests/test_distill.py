@@ -143,7 +143,7 @@ def synthetic_episodes(n: int, steps: int, seed: int, lag: int = 0) -> list[Epis
         actions[:, :3] = rng.uniform(-1, 1, (steps, 3))
         for t in range(steps + 1):
             frames.append((texture + level[:, None, None]).clip(0, 255).astype(np.uint8))
-            if lag <= t < steps + lag and t < steps:
+            if lag <= t < steps:  # the change between frames t and t + 1 is a_{t - lag}
                 a = actions[t - lag, :3]
                 a[:] = np.where((level + 40 * a < 40) | (level + 40 * a > 215), -a, a)  # stay in range
                 level = level + 40 * a
