@@ -89,3 +89,16 @@ def test_cli_refuses_a_missing_reports_folder(tmp_path):
     assert res.stderr.strip().splitlines() == [f"error: --reports: '{tmp_path / 'nowhere'}' is not a directory"]
     res = run_cli("claims", "--reports", str(tmp_path))
     assert res.returncode == 0 and (tmp_path / "claims.md").is_file(), res.stderr[-2000:]
+
+
+def test_a_figure_with_tasks_still_to_run_is_in_progress(tmp_path):
+    """fig6's suite runs 8 tasks: one finished task neither refutes a claim about 6 solved tasks
+    nor settles a comparison; a claim already met stays met."""
+    runs = {("drawer-open", v, seed): [0.0, 1.0, 1.0] for v in ("x", "y") for seed in (1, 2)}
+    write_figure(tmp_path / "fig6", runs)
+    table = claims_table(tmp_path, (Claim("c", "fig6", (Solves("x", 6),), ""), Claim("c", "fig6", (Solves("x", 1),), ""),
+                                    Claim("c", "fig6", (Better("x", "y"),), "")))  # fmt: skip
+    assert list(table.verdict) == ["in progress", "reproduced", "in progress"]
+    assert table.measured[0] == "x solves 1 of 1 task(s), median 0.5k frames (2 seed(s); claim: >= 6)"
+    # restricted to the tasks that ran, a comparison is judged
+    assert verdicts(tmp_path, Claim("c", "fig6", (Better("x", "y", tasks=("drawer-open",)),), "")) == ["not reproduced"]

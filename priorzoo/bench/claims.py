@@ -16,7 +16,9 @@ it is as reproduced as its weakest check. Two kinds of check, both fixed before 
 
 A check whose variants have no finished run in the figure's directory is "not run yet", and so is
 its claim. Only runs that reached their frames count (a run in progress would pull its seed mean
-down), so the table can be rendered at any point of a long reproduction.
+down), so the table can be rendered at any point of a long reproduction; a check measured on
+fewer tasks than its figure's suite holds is "in progress" (its numbers so far are shown), unless
+nothing the other tasks could add would change it (a `Solves` already met).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import pandas as pd
 
 from priorzoo.files import atomic_write
 
-VERDICTS = ("not run yet", "not reproduced", "partly", "reproduced")  # worst first
+VERDICTS = ("not run yet", "in progress", "not reproduced", "partly", "reproduced")  # worst first
 
 
 @dataclass(frozen=True)
@@ -39,7 +41,8 @@ class Better:
     score: str = "auc"
     tasks: tuple[str, ...] | None = None  # only these tasks (default: every task both ran)
 
-    def check(self, table: pd.DataFrame) -> tuple[str, str]:
+    def check(self, table: pd.DataFrame, tasks: int | None = None) -> tuple[str, str]:
+        """`tasks`: how many tasks the figure's suite runs (None: judge on what is there)."""
         from priorzoo.report.stats import final_scores, mean_scores, probability_of_improvement_ci, scores_by_task
 
         if self.tasks is not None:
@@ -52,6 +55,8 @@ class Better:
         p, low, high = probability_of_improvement_ci(x, y, rng=0)
         runs = f"{len(common)} task(s), {sum(len(x[t]) for t in common)} vs {sum(len(y[t]) for t in common)} runs"
         verdict = "reproduced" if low > 0.5 else "partly" if p > 0.5 else "not reproduced"
+        if tasks is not None and len(common) < (len(self.tasks) if self.tasks is not None else tasks):
+            verdict = "in progress"
         return verdict, f"P({self.x} > {self.y}) = {p:.2f} [{low:.2f}, {high:.2f}] on {self.score} ({runs})"
 
 
@@ -60,7 +65,8 @@ class Solves:
     x: str
     tasks: int
 
-    def check(self, table: pd.DataFrame) -> tuple[str, str]:
+    def check(self, table: pd.DataFrame, tasks: int | None = None) -> tuple[str, str]:
+        """`tasks`: how many tasks the figure's suite runs (None: judge on what is there)."""
         from priorzoo.report.stats import frames_to_threshold
 
         runs = table[table.variant == self.x]
@@ -72,6 +78,8 @@ class Solves:
         median = f", median {pd.Series(frames).median() / 1000:g}k frames" if frames else ""
         n = len(solved)
         verdict = "reproduced" if n >= self.tasks else "partly" if n >= math.ceil(self.tasks / 2) else "not reproduced"
+        if n < self.tasks and tasks is not None and len(ft) < tasks:  # the tasks still to run may solve it
+            verdict = "in progress"
         seeds = f"{int(ft.n_seeds.min())}-{int(ft.n_seeds.max())}" if ft.n_seeds.nunique() > 1 else str(ft.n_seeds.iloc[0])
         return verdict, f"{self.x} solves {n} of {len(ft)} task(s){median} ({seeds} seed(s); claim: >= {self.tasks})"
 
@@ -125,6 +133,15 @@ def finished_results(folder: Path) -> pd.DataFrame | None:
         return None
 
 
+def suite_tasks(figure: str) -> int | None:
+    """How many tasks the shipped suite of that name runs (None: no such suite)."""
+    from priorzoo.bench.suite import available_suites, load_suite
+
+    if figure not in available_suites():
+        return None
+    return max(len(scale.tasks) for scale in load_suite(figure).scales.values())
+
+
 def claims_table(reports: Path, claims: tuple[Claim, ...] = CLAIMS) -> pd.DataFrame:
     """One row per claim: claim, figure, measured (one line per check), verdict, differs."""
     tables: dict[str, pd.DataFrame | None] = {}
@@ -132,8 +149,9 @@ def claims_table(reports: Path, claims: tuple[Claim, ...] = CLAIMS) -> pd.DataFr
     for claim in claims:
         if claim.figure not in tables:
             tables[claim.figure] = finished_results(Path(reports) / claim.figure)
-        table = tables[claim.figure]
-        checks = [c.check(table) if table is not None else ("not run yet", "no finished run") for c in claim.checks]
+        table, tasks = tables[claim.figure], suite_tasks(claim.figure)
+        checks = [c.check(table, tasks) if table is not None else ("not run yet", "no finished run")
+                  for c in claim.checks]  # fmt: skip
         verdict = min((v for v, _ in checks), key=VERDICTS.index)
         rows.append(dict(claim=claim.text, figure=claim.figure, measured="; ".join(m for _, m in checks),
                          verdict=verdict, differs=claim.differs))  # fmt: skip
