@@ -144,12 +144,12 @@ def suite_tasks(figure: str) -> int | None:
 
 def claims_table(reports: Path, claims: tuple[Claim, ...] = CLAIMS) -> pd.DataFrame:
     """One row per claim: claim, figure, measured (one line per check), verdict, differs."""
-    tables: dict[str, pd.DataFrame | None] = {}
+    figures: dict[str, tuple[pd.DataFrame | None, int | None]] = {}  # read once per figure
     rows = []
     for claim in claims:
-        if claim.figure not in tables:
-            tables[claim.figure] = finished_results(Path(reports) / claim.figure)
-        table, tasks = tables[claim.figure], suite_tasks(claim.figure)
+        if claim.figure not in figures:
+            figures[claim.figure] = finished_results(Path(reports) / claim.figure), suite_tasks(claim.figure)
+        table, tasks = figures[claim.figure]
         checks = [c.check(table, tasks) if table is not None else ("not run yet", "no finished run")
                   for c in claim.checks]  # fmt: skip
         verdict = min((v for v, _ in checks), key=VERDICTS.index)
