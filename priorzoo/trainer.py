@@ -14,7 +14,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import signal
 import sys
 import time
 from collections.abc import Callable
@@ -30,6 +29,7 @@ from priorzoo.config import TrainConfig
 from priorzoo.envs import ACTION_DIM, STATE_DIM, MetaWorldEnv, Step
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write, write_csv
+from priorzoo.interrupts import Sigint
 from priorzoo.locks import DirLock
 from priorzoo.methods import get_method
 from priorzoo.priors import PriorSet, needs_of
@@ -113,7 +113,6 @@ class Trainer:
         # the method's agent, known here only through the `Agent` protocol (priorzoo.agent.base)
         self.agent: Agent = make_agent(get_method(cfg.method).agent, cfg.agent, obs_shape(cfg), ACTION_DIM,
                                        seeds=tuple(c.seed for c in cfgs))  # fmt: skip
-        self._stop = 0  # SIGINTs received
         # asked from outside to stop as a SIGINT would (a bench whose own process got the signal)
         self._stop_requested = stop or (lambda: False)
 
@@ -264,38 +263,36 @@ class Trainer:
             self.close()
 
     def _train(self) -> list[list[dict]]:
-        old = signal.signal(signal.SIGINT, self._on_sigint)
         bars = [Progress(m.cfg.frames, m.c.frame, self.show_progress, self.bar, m.label) for m in self.members]
-        c = self.lead
-        try:
-            while True:
-                if c.frame >= c.evals * self.cfg.eval_every_frames or c.frame >= self.cfg.frames:
-                    if not c.eval_rows or c.eval_rows[-1]["frame"] != c.frame:
-                        for bar, row in zip(bars, self.evaluate()):
-                            bar.eval(row)
-                    self.checkpoint()
-                if not self._stop and self._stop_requested():
-                    self._stop = 1
-                if c.frame >= self.cfg.frames or self._stop:
-                    break
-                start, frame0 = time.perf_counter(), c.frame
-                seeds = [episode_seed(m.cfg.seed, 0, m.c.episode) for m in self.members]
-                done = self.run_episode(seeds, train=True)
-                elapsed = time.perf_counter() - start  # the group's: each member waited this long
-                for m, bar, (ep, metrics) in zip(self.members, bars, done):
-                    m.replay.save_episode(m.out / REPLAY, m.c.episode, ep)
-                    m.replay.add(ep)
-                    m.c.episode += 1
-                    m.c.wall_time += elapsed
-                    m.c.train_rows.append(self.train_row(m, ep, metrics, (m.c.frame - frame0) / elapsed))
-                    bar.update(m.c.frame)
-                if c.frame >= self.members[0].ckpt_frame + self.cfg.checkpoint_every_frames:
-                    self.checkpoint()
-        finally:
-            signal.signal(signal.SIGINT, old)
-            for bar in bars:
-                bar.close()
-        if self._stop:
+        c, stopped = self.lead, False
+        with Sigint("interrupt: finishing this episode, then checkpointing (Ctrl-C again to quit now)") as sigint:
+            try:
+                while True:
+                    if c.frame >= c.evals * self.cfg.eval_every_frames or c.frame >= self.cfg.frames:
+                        if not c.eval_rows or c.eval_rows[-1]["frame"] != c.frame:
+                            for bar, row in zip(bars, self.evaluate()):
+                                bar.eval(row)
+                        self.checkpoint()
+                    stopped = sigint.asked or self._stop_requested()
+                    if c.frame >= self.cfg.frames or stopped:
+                        break
+                    start, frame0 = time.perf_counter(), c.frame
+                    seeds = [episode_seed(m.cfg.seed, 0, m.c.episode) for m in self.members]
+                    done = self.run_episode(seeds, train=True)
+                    elapsed = time.perf_counter() - start  # the group's: each member waited this long
+                    for m, bar, (ep, metrics) in zip(self.members, bars, done):
+                        m.replay.save_episode(m.out / REPLAY, m.c.episode, ep)
+                        m.replay.add(ep)
+                        m.c.episode += 1
+                        m.c.wall_time += elapsed
+                        m.c.train_rows.append(self.train_row(m, ep, metrics, (m.c.frame - frame0) / elapsed))
+                        bar.update(m.c.frame)
+                    if c.frame >= self.members[0].ckpt_frame + self.cfg.checkpoint_every_frames:
+                        self.checkpoint()
+            finally:
+                for bar in bars:
+                    bar.close()
+        if stopped:
             self.checkpoint()
             raise KeyboardInterrupt
         return [m.c.eval_rows for m in self.members]
@@ -306,13 +303,6 @@ class Trainer:
                 "return": float(ep["env_reward"].sum()), "reward": round(reward, 4),
                 **{k: round(metrics.get(k, float("nan")), 5) for k in ("critic_loss", "q", "prior_gap", "prior_acts")},
                 "fps": round(fps, 1)}  # fmt: skip
-
-    def _on_sigint(self, signum, frame) -> None:
-        self._stop += 1
-        if self._stop > 1:
-            raise KeyboardInterrupt
-        print("\ninterrupt: finishing this episode, then checkpointing (Ctrl-C again to quit now)",
-              file=sys.stderr)
 
     # ---- run directory, checkpoint, resume ----------------------------------------------
     def check_config(self, m: Member) -> None:

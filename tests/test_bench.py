@@ -641,14 +641,21 @@ def test_ctrl_c_stops_the_bench_and_starts_no_queued_run(suites, tmp_path):
     assert all(is_finished(r, r.directory(out)) for r in expand(load_suite(str(suites["tiny"])), "cpu"))
 
 
-def test_sigint_to_the_bench_process_alone_stops_its_worker(suites, tmp_path):
-    """`kill -INT PID` of the bench (a scheduler, a script) reaches no worker: the bench tells
-    them, and the training run checkpoints after its episode instead of running to its end."""
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_sigint_to_the_bench_process_alone_stops_its_worker(executor, suites, tmp_path):
+    """`kill -INT PID` of the bench (a scheduler, a script) reaches no worker (a Ray worker is in
+    no process group of ours at all): the bench tells them, and the training run checkpoints
+    after its episode instead of running to its end. The bench is started as a shell starts a
+    background job, with SIGINT ignored: it still stops."""
+    if executor == "ray":
+        pytest.importorskip("ray")
     out, frames = tmp_path / "bench", 6 * FRAMES  # 12 episodes: far from done when the signal comes
     args = ["bench", str(suites["tiny"]), "--out", str(out), "--workers", "1", "--scale", "cpu",
-            "--frames", str(frames), "--video-every", "0"]  # fmt: skip
-    proc = subprocess.Popen([sys.executable, "-m", "priorzoo.cli", *args], cwd=ROOT, env=subprocess_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+            "--frames", str(frames), "--video-every", "0", "--executor", executor]  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-m", "priorzoo.cli", *args], cwd=ROOT,
+                            env={**subprocess_env(), "RAY_USAGE_STATS_ENABLED": "0"},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))  # fmt: skip
     try:
         deadline = time.time() + 180
         while not any(last_eval(d) > 0 for d in run_dirs(out)):

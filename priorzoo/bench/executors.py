@@ -16,6 +16,7 @@ from priorzoo.bench.store import is_finished, write_results, write_run_meta
 from priorzoo.bench.suite import RunSpec
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError, unknown
+from priorzoo.interrupts import Sigint
 from priorzoo.locks import DirLock
 from priorzoo.machine import usable_cpus
 from priorzoo.rundir import CHECKPOINT
@@ -70,12 +71,9 @@ def started_pins(run: RunSpec, directory: Path) -> dict[str, str]:
     return pins
 
 
-_STOP = None  # in a local pool's worker: the bench's event, set once the bench is interrupted
-
-
-def _init_worker(stop) -> None:
-    global _STOP
-    _STOP = stop
+# in the bench directory once the bench is interrupted: every worker sees it, a Ray worker on
+# another node too (they share --out), and stops after its episode; a queued group does not start
+STOP_FILE = ".stop"
 
 
 def run_tracking(run: RunSpec, loggers: tuple[str, ...]) -> Tracking:
@@ -95,7 +93,8 @@ def run_group(runs: list[RunSpec], root: Path, threads: int, pins: dict[str, str
     Returns a line per run; None: not started, the bench was interrupted (a group already queued
     to this worker when Ctrl-C came). The worker prints no progress of its own: the bench's
     monitor reads it from the run directories."""
-    if _STOP is not None and _STOP.is_set():
+    stop_file = Path(root) / STOP_FILE
+    if stop_file.exists():
         return None
     import torch
 
@@ -117,12 +116,11 @@ def run_group(runs: list[RunSpec], root: Path, threads: int, pins: dict[str, str
         # `stop`: the bench's own process may be the only one signalled (`kill -INT PID`, a scheduler)
         results = train_group([r.config for r in runs], directories, progress=False,
                               labels=[r.label for r in runs], trackings=[run_tracking(r, loggers) for r in runs],
-                              stop=_STOP.is_set if _STOP is not None else None)  # fmt: skip
+                              stop=stop_file.exists)  # fmt: skip
     except KeyboardInterrupt:
         # Ctrl-C reached this worker too: the groups queued to it must not start, even when it
-        # finishes its episode before the bench's process gets to set the event (a loaded machine)
-        if _STOP is not None:
-            _STOP.set()
+        # finishes its episode before the bench's process gets to write the file (a loaded machine)
+        stop_file.touch()
         raise
     return [f"{r.label}: success {rows[-1]['success_rate']:.0%} at frame {rows[-1]['frame']}"
             for r, rows in zip(runs, results)]  # fmt: skip
@@ -175,14 +173,20 @@ def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "loca
         f"({executor}, {workers} worker(s) x {threads_per_worker(workers)} thread(s)"
         + (f", {len(groups)} group(s) of up to {group} seeds" if group > 1 else "") + ")")  # fmt: skip
     write_results(root, runs)  # from the start: results.csv is there, and it is this command's
+    (root / STOP_FILE).unlink(missing_ok=True)  # an interrupted bench's, before this one's runs start
     if not todo:
         return 0
     pins = pin_hub_sources(todo)
     for text, sha in pins.items():
         log(f"{text} -> commit {sha} (the runs this bench starts load it; a resumed run keeps its own)")
     run_all = _run_ray if executor == "ray" else _run_local
-    with BenchMonitor(todo, root, live, log) as monitor:
-        return run_all(groups, runs, root, workers, address, monitor, pins, tuple(loggers))
+    with BenchMonitor(todo, root, live, log) as monitor, Sigint() as sigint:
+        return run_all(groups, runs, root, workers, address, monitor, pins, tuple(loggers), sigint)
+
+
+def _stop_workers(root: Path, monitor: BenchMonitor) -> None:
+    monitor.log("interrupted: workers checkpoint their current episode; re-run the same command to resume")
+    (root / STOP_FILE).touch()
 
 
 class _Tally:
@@ -208,22 +212,21 @@ class _Tally:
             self.monitor.log(f"[{self.done}/{self.todo}] {line}  ({time.time() - self.start:.0f}s)")
 
 
-def _run_local(groups, runs, root, workers, address, monitor, pins, loggers) -> int:
+def _run_local(groups, runs, root, workers, address, monitor, pins, loggers, sigint) -> int:
     tally = _Tally(sum(map(len, groups)), runs, root, monitor)
     threads = threads_per_worker(workers)
-    context = mp.get_context("spawn")
-    stop = context.Event()
-    with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=(stop,)) as pool:
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
         pending = {pool.submit(run_group, g, root, threads, pins, loggers=loggers): g for g in groups}
         try:
             while pending:
+                if sigint.asked:
+                    raise KeyboardInterrupt
                 finished, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
                 monitor.poll()
-                for fut in finished:
+                for fut in finished:  # a worker that got Ctrl-C too raises KeyboardInterrupt here
                     tally.group_done(pending.pop(fut), fut.result)
         except KeyboardInterrupt:
-            monitor.log("interrupted: workers checkpoint their current episode; re-run the same command to resume")
-            stop.set()  # groups already queued to a worker return at once instead of starting
+            _stop_workers(root, monitor)
             pool.shutdown(wait=True, cancel_futures=True)
             write_results(root, runs)
             raise
@@ -240,7 +243,7 @@ def ray_runtime_env() -> dict:
                          "PYTHONPATH": f"{checkout}{os.pathsep}${{PYTHONPATH}}"}}  # fmt: skip
 
 
-def _run_ray(groups, runs, root, workers, address, monitor, pins, loggers) -> int:
+def _run_ray(groups, runs, root, workers, address, monitor, pins, loggers, sigint) -> int:
     try:
         import ray
     except ImportError:
@@ -253,6 +256,11 @@ def _run_ray(groups, runs, root, workers, address, monitor, pins, loggers) -> in
     pending = {remote.remote(g, root, threads, pins, os.getcwd(), loggers): g for g in groups}
     tally = _Tally(sum(map(len, groups)), runs, root, monitor)
     while pending:
+        if sigint.asked:  # Ray's workers are not in our process group: only the stop file tells them
+            _stop_workers(root, monitor)
+            ray.wait(list(pending), num_returns=len(pending))  # each checkpoints, or returns unstarted
+            write_results(root, runs)
+            raise KeyboardInterrupt
         ready, _ = ray.wait(list(pending), num_returns=1, timeout=POLL_S)
         monitor.poll()
         if ready:
