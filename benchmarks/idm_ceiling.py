@@ -9,7 +9,13 @@ as a fraction of the chance MSE (always predicting the mean action). A network o
 better than a linear fit only where the relation is non-linear, and worse where pixels blur the
 positions, so this is a reference point, not a bound.
 
+The frames come from one camera, which shows no motion along its line of sight. `--view` adds
+what a camera sees, still without pixels: the exact 2D projections, in pixels of the task's
+camera at `--size`, of the hand alone and of every Sawyer body (the arm's pose also shows depth),
+with Gaussian noise of a few tenths of a pixel to stand for a keypoint tracker's error.
+
     python benchmarks/idm_ceiling.py                       # the paper's 8 tasks, windows 2-8
+    python benchmarks/idm_ceiling.py --view                # and the single camera's read-out
     python benchmarks/idm_ceiling.py --tasks hammer --episodes 16 --windows 2,6
 """
 
@@ -18,6 +24,7 @@ from __future__ import annotations
 import argparse
 import zlib
 
+import mujoco
 import numpy as np
 
 from priorzoo.distill.idm import DIMS, window_indices
@@ -25,39 +32,98 @@ from priorzoo.envs import MetaWorldEnv
 from priorzoo.tasks import PAPER_TASKS, get_task
 
 
-def random_episodes(task: str, episodes: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(states (T+1, 4): hand xyz and gripper opening, actions (T, 4)) of uniform random play."""
+class CameraView:
+    """The 2D image positions of the Sawyer's bodies in a task camera's frame of `size` pixels
+    (a pinhole at the camera's pose and vertical field of view, as MuJoCo renders it)."""
+
+    def __init__(self, env: MetaWorldEnv, size: int) -> None:
+        self.model, self.data = env._env.model, env._env.data  # the sim's own pose of each body
+        self.camera = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, env.camera)
+        names = [self.model.body(i).name for i in range(self.model.nbody)]
+        self.arm = [i for i, n in enumerate(names) if n.startswith(ARM_BODIES)]
+        self.hand = [names.index("hand")]
+        self.focal = size / (2 * np.tan(np.radians(self.model.cam_fovy[self.camera]) / 2))
+
+    def points(self) -> np.ndarray:
+        """(bodies, 2) pixel offsets from the image centre of every arm body, now."""
+        relative = (self.data.xpos[self.arm] - self.data.cam_xpos[self.camera]) @ self.data.cam_xmat[
+            self.camera].reshape(3, 3)  # fmt: skip
+        return self.focal * relative[:, :2] / -relative[:, 2:]  # the camera looks down its -z
+
+
+ARM_BODIES = ("right_l", "right_hand", "hand", "rightclaw", "leftclaw", "rightpad", "leftpad")
+
+
+def random_episodes(task: str, episodes: int, seed: int, size: int) -> list[dict[str, np.ndarray]]:
+    """Uniform random play: per episode `state` (T+1, 4: hand xyz, gripper opening), `arm`
+    (T+1, bodies, 2: the camera's view of each arm body), `hand` (T+1, 1, 2), `action` (T, 4)."""
     rng = np.random.default_rng([seed, zlib.crc32(task.encode())])
     env = MetaWorldEnv(get_task(task), seed=seed)
+    view = CameraView(env, size)
+    hand = view.arm.index(view.hand[0])
     out = []
     for e in range(episodes):
-        states, actions = [env.reset(int(rng.integers(2**31))).state[:4]], []
+        states, points, actions = [env.reset(int(rng.integers(2**31))).state[:4]], [view.points()], []
         for _ in range(env.steps_per_episode):
             a = rng.uniform(-1, 1, 4).astype(np.float32)
             step = env.step(a)
             states.append(step.state[:4])
+            points.append(view.points())
             actions.append(a)
             if step.last:
                 break
-        out.append((np.array(states), np.array(actions)))
+        arm = np.array(points)
+        out.append({"state": np.array(states), "arm": arm, "hand": arm[:, hand : hand + 1],
+                    "action": np.array(actions), "camera": env.camera})  # fmt: skip
     return out
 
 
-def window_features(states: np.ndarray, window: int) -> np.ndarray:
-    """(T, 4 * (window - 1) + 1): the displacements between the window's consecutive frames, and 1."""
-    at = states[window_indices(len(states) - 1, window)]  # (T, window, 4)
+def window_features(positions: np.ndarray, window: int) -> np.ndarray:
+    """(T+1, ...) positions per frame -> (T, D * (window - 1) + 1): the displacements between
+    the window's consecutive frames, and 1."""
+    flat = positions.reshape(len(positions), -1)
+    at = flat[window_indices(len(flat) - 1, window)]  # (T, window, D)
     steps = np.diff(at, axis=1).reshape(len(at), -1)
     return np.hstack([steps, np.ones((len(at), 1))])
 
 
-def read_out(train: list, test: list, window: int) -> np.ndarray:
-    """Held-out MSE per action dimension of the least-squares read-out."""
-    x = np.vstack([window_features(s, window) for s, _ in train])
-    y = np.vstack([a for _, a in train])
-    w, *_ = np.linalg.lstsq(x, y, rcond=None)
-    xt = np.vstack([window_features(s, window) for s, _ in test])
-    yt = np.vstack([a for _, a in test])
-    return ((xt @ w - yt) ** 2).mean(0)
+def read_out(train: list, test: list, window: int, key: str = "state", noise: float = 0.0,
+             rng: np.random.Generator | None = None) -> np.ndarray:  # fmt: skip
+    """Held-out MSE per action dimension of the least-squares read-out of `key`'s positions,
+    each observed with Gaussian noise of std `noise` (fitted and tested on noisy positions). Image
+    positions are read out per camera (how a displacement in the image maps to an action depends
+    on where the camera looks; a network tells the cameras apart from the frame)."""
+
+    def features(eps: list) -> np.ndarray:
+        return np.vstack([window_features(e[key] + (rng.normal(0, noise, e[key].shape) if noise else 0), window)
+                          for e in eps])  # fmt: skip
+
+    groups = sorted({e["camera"] for e in test}) if key != "state" else [None]
+    errors = []
+    for camera in groups:
+        fit_on = [e for e in train if camera in (None, e["camera"])]
+        tested = [e for e in test if camera in (None, e["camera"])]
+        w, *_ = np.linalg.lstsq(features(fit_on), np.vstack([e["action"] for e in fit_on]), rcond=None)
+        errors.append((features(tested) @ w - np.vstack([e["action"] for e in tested])) ** 2)
+    return np.vstack(errors).mean(0)
+
+
+def ratio_row(label: str, ratio: np.ndarray) -> str:
+    return f"| {label} | " + " | ".join(f"{r:.2f}" for r in ratio) + " |"
+
+
+def print_view(train: list, test: list, chance: np.ndarray, window: int, size: int, noises: list[float],
+               seed: int) -> None:  # fmt: skip
+    rng = np.random.default_rng(seed)
+    bodies = train[0]["arm"].shape[1]
+    print(f"\nwhat one camera shows ({size} px frames, window {window}): the same read-out of the 2D image "
+          "positions, without the state's gripper opening (the pads are among the arm's bodies)")  # fmt: skip
+    print(f"| positions read | keypoint noise (px) | {' | '.join(DIMS)} |")
+    print("|---|---|" + "---|" * len(DIMS))
+    print(ratio_row("hand xyz + gripper, 3D (the state) | -", read_out(train, test, window) / chance))
+    for noise in noises:
+        for key, label in (("hand", "hand"), ("arm", f"{bodies} arm bodies")):
+            print(ratio_row(f"{label}, 2D | {noise:g}", read_out(train, test, window, key, noise, rng) / chance))
 
 
 def main() -> None:
@@ -66,15 +132,19 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=8, help="random-action episodes per task (a quarter held out)")
     parser.add_argument("--windows", default="2,4,6,8", help="IDM windows, in frames (even)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--view", action="store_true", help="also read out what the task camera shows")
+    parser.add_argument("--size", type=int, default=84, help="--view: frame size in pixels")
+    parser.add_argument("--view-window", type=int, default=6, help="--view: IDM window, in frames")
+    parser.add_argument("--noise", default="0,0.1,0.3,1", help="--view: keypoint noise levels, in pixels")
     args = parser.parse_args()
     train, test = [], []
     for task in args.tasks.split(","):
-        eps = random_episodes(task.strip(), args.episodes, args.seed)
+        eps = random_episodes(task.strip(), args.episodes, args.seed, args.size)
         held = max(1, len(eps) // 4)
         train += eps[:-held]
         test += eps[-held:]
-    yt = np.vstack([a for _, a in test])
-    chance = ((yt - np.vstack([a for _, a in train]).mean(0)) ** 2).mean(0)
+    yt = np.vstack([e["action"] for e in test])
+    chance = ((yt - np.vstack([e["action"] for e in train]).mean(0)) ** 2).mean(0)
     print(f"{len(train)} training and {len(test)} held-out random-action episodes "
           f"({len(yt)} held-out steps), tasks: {args.tasks}")  # fmt: skip
     print("held-out MSE / chance MSE of a linear read-out of the privileged hand and gripper positions")
@@ -83,8 +153,11 @@ def main() -> None:
     for window in (int(w) for w in args.windows.split(",")):
         ratio = read_out(train, test, window) / chance
         frames = "o_t, o_t+1" if window == 2 else f"o_t-{window // 2 - 1} .. o_t+{window // 2}"
-        print(f"| {window} | {frames} | " + " | ".join(f"{r:.2f}" for r in ratio) + " |")
+        print(ratio_row(f"{window} | {frames}", ratio))
     print("chance MSE per dimension: " + ", ".join(f"{d} {c:.3f}" for d, c in zip(DIMS, chance)))
+    if args.view:
+        print_view(train, test, chance, args.view_window, args.size, [float(n) for n in args.noise.split(",")],
+                   args.seed)  # fmt: skip
 
 
 if __name__ == "__main__":
