@@ -11,8 +11,9 @@ positions, so this is a reference point, not a bound.
 
 The frames come from one camera, which shows no motion along its line of sight. `--view` adds
 what a camera sees, still without pixels: the exact 2D projections, in pixels of the task's
-camera at `--size`, of the hand alone and of every Sawyer body (the arm's pose also shows depth),
-with Gaussian noise of a few tenths of a pixel to stand for a keypoint tracker's error.
+camera at `--size` (`MetaWorldEnv.arm_keypoints`), of the hand alone and of every Sawyer body
+(the arm's pose also shows depth), with Gaussian noise of a few tenths of a pixel to stand for a
+keypoint tracker's error.
 
     python benchmarks/idm_ceiling.py                       # the paper's 8 tasks, windows 2-8
     python benchmarks/idm_ceiling.py --view                # and the single camera's read-out
@@ -24,51 +25,28 @@ from __future__ import annotations
 import argparse
 import zlib
 
-import mujoco
 import numpy as np
 
 from priorzoo.distill.idm import DIMS, window_indices
-from priorzoo.envs import MetaWorldEnv
+from priorzoo.envs import ARM_BODIES, MetaWorldEnv
 from priorzoo.tasks import PAPER_TASKS, get_task
-
-
-class CameraView:
-    """The 2D image positions of the Sawyer's bodies in a task camera's frame of `size` pixels
-    (a pinhole at the camera's pose and vertical field of view, as MuJoCo renders it)."""
-
-    def __init__(self, env: MetaWorldEnv, size: int) -> None:
-        self.model, self.data = env._env.model, env._env.data  # the sim's own pose of each body
-        self.camera = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, env.camera)
-        names = [self.model.body(i).name for i in range(self.model.nbody)]
-        self.arm = [i for i, n in enumerate(names) if n.startswith(ARM_BODIES)]
-        self.hand = [names.index("hand")]
-        self.focal = size / (2 * np.tan(np.radians(self.model.cam_fovy[self.camera]) / 2))
-
-    def points(self) -> np.ndarray:
-        """(bodies, 2) pixel offsets from the image centre of every arm body, now."""
-        relative = (self.data.xpos[self.arm] - self.data.cam_xpos[self.camera]) @ self.data.cam_xmat[
-            self.camera].reshape(3, 3)  # fmt: skip
-        return self.focal * relative[:, :2] / -relative[:, 2:]  # the camera looks down its -z
-
-
-ARM_BODIES = ("right_l", "right_hand", "hand", "rightclaw", "leftclaw", "rightpad", "leftpad")
 
 
 def random_episodes(task: str, episodes: int, seed: int, size: int) -> list[dict[str, np.ndarray]]:
     """Uniform random play: per episode `state` (T+1, 4: hand xyz, gripper opening), `arm`
     (T+1, bodies, 2: the camera's view of each arm body), `hand` (T+1, 1, 2), `action` (T, 4)."""
     rng = np.random.default_rng([seed, zlib.crc32(task.encode())])
-    env = MetaWorldEnv(get_task(task), seed=seed)
-    view = CameraView(env, size)
-    hand = view.arm.index(view.hand[0])
+    env = MetaWorldEnv(get_task(task), seed=seed, image_size=size)
+    model = env.unwrapped.model
+    hand = [model.body(i).name for i in range(model.nbody) if model.body(i).name.startswith(ARM_BODIES)].index("hand")
     out = []
     for e in range(episodes):
-        states, points, actions = [env.reset(int(rng.integers(2**31))).state[:4]], [view.points()], []
+        states, points, actions = [env.reset(int(rng.integers(2**31))).state[:4]], [env.arm_keypoints()], []
         for _ in range(env.steps_per_episode):
             a = rng.uniform(-1, 1, 4).astype(np.float32)
             step = env.step(a)
             states.append(step.state[:4])
-            points.append(view.points())
+            points.append(env.arm_keypoints())
             actions.append(a)
             if step.last:
                 break

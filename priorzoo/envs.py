@@ -35,6 +35,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 STATE_DIM = 39
 ACTION_DIM = 4
 LAYOUTS = ("random", "fixed")
+# the Sawyer's bodies by name prefix: 17 in every task, links, hand, claws and finger pads
+ARM_BODIES = ("right_l", "right_hand", "hand", "rightclaw", "leftclaw", "rightpad", "leftpad")
 
 # Rendering envs still open when the interpreter exits are closed by an `atexit` handler while
 # the GL bindings still work: left to the garbage collector at shutdown, MuJoCo's renderer and GL
@@ -89,6 +91,7 @@ class MetaWorldEnv:
         self.action_repeat, self.image_size = action_repeat, image_size
         self.camera = camera or task.camera
         env = ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{task.env_id}-goal-observable"](seed=seed)
+        self._arm = None  # (camera id, body ids), once arm_keypoints is called
         env.max_path_length = task.horizon
         # Draw layouts from the env's own seeded generator, never from the global numpy RNG.
         env.seeded_rand_vec = True
@@ -143,6 +146,26 @@ class MetaWorldEnv:
 
     def _frame(self, render: bool) -> np.ndarray | None:
         return self.render() if render and self._renderer is not None else None
+
+    def arm_keypoints(self) -> np.ndarray:
+        """(17, 2) float32: where each of the arm's bodies (ARM_BODIES, in body order) is now in this
+        env's frame, as (column, row) in pixels of the upright image_size frame, sub-pixel: its
+        origin through a pinhole at the camera's pose and vertical field of view, as MuJoCo
+        renders. Needs no renderer. The labels a frame model can learn to read the arm's pose
+        from (a single camera shows the hand's depth only through it: idm_ceiling.md)."""
+        import mujoco
+
+        model, data = self._env.model, self._env.data
+        if self._arm is None:
+            camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, self.camera)
+            if camera < 0:
+                raise UsageError(f"unknown camera '{self.camera}'")
+            self._arm = camera, [i for i in range(model.nbody) if model.body(i).name.startswith(ARM_BODIES)]
+        camera, bodies = self._arm
+        focal = self.image_size / (2 * np.tan(np.radians(model.cam_fovy[camera]) / 2))
+        relative = (data.xpos[bodies] - data.cam_xpos[camera]) @ data.cam_xmat[camera].reshape(3, 3)
+        # the camera looks down its -z; render() flips MuJoCo's rows, so the rows run along its +y
+        return ((self.image_size - 1) / 2 + focal * relative[:, :2] / -relative[:, 2:]).astype(np.float32)
 
     @property
     def unwrapped(self):

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from priorzoo.envs import MetaWorldEnv
+from priorzoo.envs import ARM_BODIES, MetaWorldEnv
 from priorzoo.errors import UsageError
 from priorzoo.tasks import PAPER_TASKS, get_task, list_tasks
 
@@ -157,6 +157,44 @@ def test_frames_deterministic(render_env):
     b = rollout(render_env, 4, render=True)[3]
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("name,size", [("drawer-open", 84), ("hammer", 168)])  # cameras corner, corner3
+def test_arm_keypoints_are_where_the_frame_shows_the_arm(name, size):
+    """Each finger pad's keypoint lies on its pixels in the rendered frame (MuJoCo's segmentation
+    render, flipped upright as `render` flips it): within a pixel of one of them and 1.5 px of
+    their centroid (a body's origin is not its centre), at a few steps of random play, wherever
+    at least 3 of its pixels are in view."""
+    import mujoco
+
+    env = MetaWorldEnv(get_task(name), seed=0, image_size=size)
+    model, data = env.unwrapped.model, env.unwrapped.data
+    seg = mujoco.Renderer(model, size, size)
+    seg.enable_segmentation_rendering()
+    arm = [i for i in range(model.nbody) if model.body(i).name.startswith(ARM_BODIES)]
+    pads = [(k, body) for k, body in enumerate(arm) if model.body(body).name in ("leftpad", "rightpad")]
+    checked = 0
+    env.reset(0)
+    try:
+        for action in ACTIONS[:12:3]:
+            for _ in range(3):
+                env.step(action)
+            points = env.arm_keypoints()
+            assert points.shape == (17, 2) and points.dtype == np.float32
+            seg.update_scene(data, camera=env.camera)
+            ids = seg.render()[::-1, :, 0]  # geom ids per pixel, upright
+            for k, body in pads:
+                rows, cols = np.nonzero(np.isin(ids, np.flatnonzero(model.geom_bodyid == body)))
+                if len(rows) < 3:  # hidden behind the other finger
+                    continue
+                gap = np.hypot(cols - points[k, 0], rows - points[k, 1]).min()
+                assert gap <= 1.0, f"keypoint {points[k]} is {gap:.1f} px from its pad's nearest pixel"
+                np.testing.assert_allclose(points[k], [cols.mean(), rows.mean()], atol=1.5)
+                checked += 1
+    finally:
+        seg.close()
+        env.close()
+    assert checked >= 4
 
 
 def test_render_without_renderer(task):
