@@ -9,6 +9,13 @@ InverseDynamics   rho(o_t, o_{t+1}) -> a_t: both frames stacked on channels (6 x
                   to the frames o_{t-w/2+1} .. o_{t+w/2} around the transition (3w channels):
                   Meta-World's hand lags its action, so most of a_t shows in later frames
                   (benchmarks/idm_ceiling.py).
+KeypointIDM       the same a_t, read from where the arm is: a locator finds the K = 17 bodies
+                  of the Sawyer in each frame (conv-BN-ReLU at 84 and 42 px, dilated to see
+                  the whole arm, one heatmap per body, its soft-argmax: sub-pixel (column, row)
+                  positions), trained on the sim's own projection of each body
+                  (MetaWorldEnv.arm_keypoints); an MLP reads a_t from the bodies' displacements
+                  over the window and where they are in its middle frame. Pooling to 2 x 2 keeps
+                  no trace of a half-pixel move; these positions do (idm_ceiling.md).
 TaskConditioned   M(o | task): downsample one frame, flatten, concat the task one-hot,
                   MLP 4C + n_tasks -> 64 -> 64 -> out. The distilled policy (out 4) and the
                   success classifier (out 1, a logit) are this network.
@@ -100,6 +107,79 @@ class InverseDynamics(nn.Module):
         return torch.tanh(self.head(self.downsample(windows)))
 
 
+class KeypointLocator(nn.Module):
+    """(B, 3, 84, 84) frames -> (B, K, 2) positions (column, row) in pixels, sub-pixel."""
+
+    def __init__(self, channels: int, keypoints: int) -> None:
+        super().__init__()
+        wide = 2 * channels
+
+        def conv(i: int, o: int, stride: int = 1, dilation: int = 1) -> list[nn.Module]:
+            return [nn.Conv2d(i, o, 3, stride, padding=dilation, dilation=dilation, bias=False), nn.BatchNorm2d(o),
+                    nn.ReLU()]  # fmt: skip
+
+        # without the normalisation the heatmaps of a 7-layer stack stay flat for hundreds of steps
+        self.trunk = nn.Sequential(*conv(3, channels), *conv(channels, channels), *conv(channels, wide, stride=2),
+                                   *conv(wide, wide), *conv(wide, wide, dilation=2), *conv(wide, wide, dilation=4),
+                                   nn.Conv2d(wide, keypoints, 1))  # 42 x 42 after the stride, a heatmap per body
+        cells = IMAGE_SIZE // 2
+        self.register_buffer("centres", torch.arange(cells, dtype=torch.float32) * 2 + 0.5, persistent=False)
+
+    def log_heatmaps(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, 3, 84, 84) -> (B, K, 42, 42): log-probabilities of where each body is."""
+        if frames.shape[-2:] != (IMAGE_SIZE, IMAGE_SIZE):
+            raise ValueError(f"the keypoint locator takes {IMAGE_SIZE}x{IMAGE_SIZE} images, "
+                             f"got {tuple(frames.shape[-2:])}")
+        heat = self.trunk(frames.float() / 255.0).float()
+        return torch.log_softmax(heat.flatten(2), -1).view(heat.shape)
+
+    def expected(self, log_heatmaps: torch.Tensor) -> torch.Tensor:
+        """(B, K, 42, 42) log-probabilities -> (B, K, 2) expected (column, row): their soft-argmax."""
+        p = log_heatmaps.exp()
+        # a 42 x 42 cell's centre, in 84 px coordinates: 2j + 0.5
+        return torch.stack([(p.sum(2) * self.centres).sum(-1), (p.sum(3) * self.centres).sum(-1)], -1)
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        return self.expected(self.log_heatmaps(frames))
+
+    def target_heatmaps(self, points: torch.Tensor) -> torch.Tensor:
+        """(B, K, 2) positions -> (B, K, 42, 42): each split between its 4 nearest cells
+        (bilinearly), so that its soft-argmax is the position itself."""
+        cells = len(self.centres)
+        grid = ((points - 0.5) / 2).clamp(0, cells - 1)  # in cell units
+        low = grid.floor().clamp(max=cells - 2)
+        frac = grid - low
+        col = torch.stack([1 - frac[..., 0], frac[..., 0]], -1)  # (B, K, 2) weights of columns low, low + 1
+        row = torch.stack([1 - frac[..., 1], frac[..., 1]], -1)
+        target = points.new_zeros(*points.shape[:2], cells, cells)
+        for i in (0, 1):
+            for j in (0, 1):
+                r, c = (low[..., 1] + i).long(), (low[..., 0] + j).long()
+                target.view(-1, cells * cells).scatter_add_(
+                    1, (r * cells + c).view(-1, 1), (row[..., i] * col[..., j]).reshape(-1, 1))
+        return target
+
+
+class KeypointIDM(nn.Module):
+    def __init__(self, channels: int, keypoints: int, window: int = 6) -> None:
+        super().__init__()
+        self.window, self.keypoints = check_window(window), keypoints
+        self.locator = KeypointLocator(channels, keypoints)
+        self.head = mlp_head((window - 1) * keypoints * 2 + keypoints * 2, ACTION_DIM)
+
+    def from_points(self, points: torch.Tensor) -> torch.Tensor:
+        """(B, window, K, 2) positions over each transition's window -> (B, 4) a_t in [-1, 1]."""
+        steps = (points[:, 1:] - points[:, :-1]).flatten(1)  # pixels: about half a pixel per step
+        where = points[:, (self.window - 1) // 2].flatten(1) / IMAGE_SIZE - 0.5
+        return torch.tanh(self.head(torch.cat([steps, where], 1)))
+
+    def forward(self, windows: torch.Tensor) -> torch.Tensor:
+        """(B, 3 * window, 84, 84), as InverseDynamics takes them -> (B, 4)."""
+        b = windows.shape[0]
+        points = self.locator(windows.reshape(b * self.window, 3, *windows.shape[-2:]))
+        return self.from_points(points.view(b, self.window, self.keypoints, 2))
+
+
 class TaskConditioned(nn.Module):
     def __init__(self, channels: int, n_tasks: int, out_dim: int) -> None:
         super().__init__()
@@ -129,6 +209,8 @@ def build_network(arch: dict) -> nn.Module:
     network, channels = arch.get("network"), arch.get("channels")
     if network not in NETWORKS or not isinstance(channels, int):
         raise UsageError(f"arch {arch} names no known network ({', '.join(NETWORKS)}) with integer channels")
+    if network == "idm" and arch.get("keypoints"):
+        return KeypointIDM(channels, int(arch["keypoints"]), int(arch["window"]))
     if network == "idm":
         return InverseDynamics(channels, int(arch.get("window", 2)))  # checkpoints before windows: 2
     if network == "vip":

@@ -14,12 +14,15 @@ from conftest import ROOT, one_line_error, subprocess_env
 
 from priorzoo.cards import check_cards
 from priorzoo.checkpoint import find_checkpoints, read_config
-from priorzoo.distill.data import EpisodeRecord, load_episodes, split_episodes
+from priorzoo.distill.data import EpisodeRecord, load_episodes, replay_arm_keypoints, split_episodes
 from priorzoo.distill.idm import (
     IDMSettings,
+    SegmentBatches,
     WindowBatches,
     action_errors,
+    evaluate_idm,
     idm_loss,
+    keypoint_idm_loss,
     label_actions,
     load_idm,
     run_idm,
@@ -29,10 +32,10 @@ from priorzoo.distill.indomain_vip import VIPSettings, run_vip, vip_loss
 from priorzoo.distill.policy import PolicySettings, run_policy
 from priorzoo.distill.report import LEARNED, write_quality_report
 from priorzoo.distill.success import SuccessSettings, choose_threshold, run_success
-from priorzoo.distill.training import FitSettings, fit
+from priorzoo.distill.training import FitSettings, fit, predict
 from priorzoo.distill.videos import load_videos
 from priorzoo.errors import UsageError
-from priorzoo.nets import GoalEmbedding, InverseDynamics, build_network
+from priorzoo.nets import GoalEmbedding, InverseDynamics, KeypointIDM, build_network
 from priorzoo.paths import SHIPPED_DIR
 from priorzoo.priors import build_prior
 from priorzoo.tasks import get_task
@@ -207,6 +210,101 @@ def test_a_window_reads_actions_that_show_a_step_late(tmp_path):
             tmp_path / f"w{window}", label="lag", fingerprint={"window": window}, progress=False)  # fmt: skip
         mse[window] = action_errors(np.concatenate([label_actions(model, ep.frames) for ep in val]), truth)["mse"]
     assert mse[4] < 0.6 * chance and mse[2] > 0.9 * chance, (mse, chance)
+
+
+def moving_dots(n: int, steps: int, seed: int) -> tuple[list[EpisodeRecord], list[np.ndarray]]:
+    """Two dots on a dark textured image, a red one and a green one (so that each has its own
+    heatmap), at (column, row) p_k; between frames t + 1 and t + 2 both move by 1.5 px x (a_t's
+    x, y) (a step late, as Meta-World's hand trails its action), drawn with sub-pixel precision:
+    an inverse dynamics problem read from positions, with the positions given."""
+    rng = np.random.default_rng(seed)
+    rows, cols = np.mgrid[0:84, 0:84]
+    episodes, points = [], []
+    for e in range(n):
+        texture = rng.integers(0, 40, (3, 84, 84))
+        actions = np.zeros((steps, 4), np.float32)
+        actions[:, :2] = rng.uniform(-1, 1, (steps, 2))
+        p = rng.uniform(25, 59, (2, 2))
+        frames, where = [], []
+        for t in range(steps + 1):
+            glow = np.zeros((3, 84, 84))
+            for k, (c, r) in enumerate(p):
+                glow[k] = np.exp(-((cols - c) ** 2 + (rows - r) ** 2) / 4.0)
+            frames.append((texture + 200 * glow).clip(0, 255).astype(np.uint8))
+            where.append(p.copy())
+            if 1 <= t < steps:
+                step = 1.5 * actions[t - 1, :2]
+                step = np.where((p + step < 10).any(0) | (p + step > 74).any(0), -step, step)
+                actions[t - 1, :2] = step / 1.5
+                p = p + step
+        episodes.append(EpisodeRecord("synthetic", "random", e, np.stack(frames), np.zeros((steps + 1, 39), np.float32),
+                                      actions, np.zeros(steps + 1, np.float32)))  # fmt: skip
+        points.append(np.array(where, np.float32))
+    return episodes, points
+
+
+def test_keypoint_idm_locates_the_dots_and_reads_their_motion(tmp_path):
+    """Trained on the dots' positions and the actions, the KeypointIDM finds the dots to well
+    under a pixel in held-out frames and reads a_t's x and y from their motion; labelling a video
+    (each frame located once) gives what its windows give."""
+    train, train_points = moving_dots(6, 32, 0)
+    val, val_points = moving_dots(2, 32, 1)
+    torch.manual_seed(0)
+    model = KeypointIDM(8, 2, window=4)
+    fit(model, SegmentBatches(train, train_points, shift=2, window=4), keypoint_idm_loss,
+        FitSettings(epochs=6, lr=3e-3, batch_size=6), tmp_path, label="dots", fingerprint={}, progress=False)  # fmt: skip
+    metrics = evaluate_idm(model, train, val, val_points)
+    assert metrics["val_keypoint_rms_px"] < 0.5, metrics
+    truth = np.concatenate([ep.actions for ep in val])[:, :2]
+    chance = np.mean((truth - np.concatenate([ep.actions for ep in train])[:, :2].mean(0)) ** 2, 0)
+    labels = np.concatenate([label_actions(model, ep.frames) for ep in val])
+    assert (np.mean((labels[:, :2] - truth) ** 2, 0) < 0.3 * chance).all()
+    frames = val[0].frames
+    via_windows = predict(model, frames[window_indices(len(frames) - 1, 4)].reshape(-1, 12, 84, 84))
+    np.testing.assert_allclose(label_actions(model, frames), via_windows, atol=1e-5)
+    built = build_network({"network": "idm", "channels": 8, "window": 4, "keypoints": 2})
+    assert isinstance(built, KeypointIDM) and built.keypoints == 2
+
+
+def test_segment_batches_move_the_keypoints_with_the_shift():
+    """A shifted segment's dots are where its shifted keypoints say, in every frame, and its
+    actions are those of the transitions whose window lies inside it."""
+    episodes, points = moving_dots(2, 30, 3)
+    batches = SegmentBatches(episodes, points, shift=4, window=4)
+    assert batches.size == 2 * (31 - 16 + 1)
+    frames, where, actions = batches.batch(np.array([0, 17, 20]), np.random.default_rng(0))
+    assert frames.shape == (3, 16, 3, 84, 84) and where.shape == (3, 16, 2, 2) and actions.shape == (3, 13, 4)
+    for b in range(3):
+        for t in (0, 9, 15):
+            for k, (c, r) in enumerate(where[b, t].numpy()):
+                ci, ri = int(round(c)), int(round(r))
+                if 2 <= ci < 82 and 2 <= ri < 82:  # not pushed off the edge by the shift
+                    assert frames[b, t, k, ri, ci] > 150, (b, t, k, c, r)
+    # segment 17 is episode 1's second: frames 1..16, transitions 2..14 (window o_{t-1} .. o_{t+2})
+    np.testing.assert_array_equal(actions[1].numpy(), episodes[1].actions[2:15])
+    with pytest.raises(UsageError, match="16-frame segments"):
+        SegmentBatches(*moving_dots(1, 10, 0), shift=0, window=4)
+
+
+def test_replayed_keypoints_follow_the_recorded_episodes(tiny_data):
+    """The arm's keypoints of a data episode, replayed from its seed and actions, are those of the
+    same episode played again by hand; a recorded state that the replay does not reach is refused."""
+    from priorzoo.envs import MetaWorldEnv
+
+    episodes = load_episodes(tiny_data)[:2]
+    points = replay_arm_keypoints(tiny_data, episodes)
+    assert [p.shape for p in points] == [(len(ep.frames), 17, 2) for ep in episodes]
+    env = MetaWorldEnv(get_task(episodes[1].task), json.loads((tiny_data / "data.json").read_text())["seed"],
+                       layout="random")  # fmt: skip
+    env.reset(episodes[1].seed)
+    for action in episodes[1].actions[:5]:
+        env.step(action)
+    np.testing.assert_array_equal(points[1][5], env.arm_keypoints())
+    env.close()
+    assert np.ptp(points[1], axis=0).max() > 1, "the arm should move in the frame"
+    episodes[0].states[3, 0] += 0.01
+    with pytest.raises(UsageError, match="another Meta-World"):
+        replay_arm_keypoints(tiny_data, episodes[:1])
 
 
 def test_vip_loss_prefers_embeddings_ordered_by_progress():

@@ -98,6 +98,8 @@ def idm(
     val_fraction: ValFraction = None, seed: Seed = None, bf16: Bf16 = False, device: Device = None,
     window: Annotated[Optional[int], typer.Option(help="frames around each transition it reads: 2 is the "
                                                        "paper's (o_t, o_{t+1}); even, >= 2", callback=_window)] = None,
+    keypoints: Annotated[bool, typer.Option("--keypoints/--no-keypoints", help="learn where the arm's 17 bodies "
+                                            "are in each frame (from the sim) and read a_t from their motion")] = False,
     stop_after: StopAfter = None, threads: Threads = 1,
 ) -> None:  # fmt: skip
     """Train the inverse dynamics model rho(o_t, o_{t+1}) -> a_t (Table 1: lr 1e-4, 50 epochs), or on a window."""

@@ -74,6 +74,7 @@ class EpisodeRecord:
     states: np.ndarray  # (T+1, 39) float32
     actions: np.ndarray  # (T, 4) float32
     success: np.ndarray  # (T+1,) float32
+    seed: int | None = None  # its episode seed (the layout): replay_arm_keypoints replays it
 
     @property
     def steps(self) -> int:
@@ -189,8 +190,38 @@ def load_episodes(data: Path, sources: Iterable[str] = SOURCES,
                     raise UsageError(f"'{file}' is missing: finish the data first (re-run: {manifest['command']})")
                 with np.load(file) as z:
                     arrays = (z["frames"], z["states"], z["actions"], z["success"])
-                episodes.append(EpisodeRecord(task, source, i, *arrays))
+                    seed = int(z["episode_seed"])
+                episodes.append(EpisodeRecord(task, source, i, *arrays, seed=seed))
     return episodes
+
+
+def replay_arm_keypoints(data: Path, episodes: Sequence[EpisodeRecord]) -> list[np.ndarray]:
+    """(T+1, 17, 2) per episode: where the arm's bodies are in each of its frames
+    (MetaWorldEnv.arm_keypoints), found by replaying its actions from its seed without rendering,
+    so data made before keypoints existed serve too. A replay that leaves the recorded states is
+    refused: the data were made by another version of Meta-World or MuJoCo."""
+    from priorzoo.envs import MetaWorldEnv
+
+    seed, envs, out = read_manifest(data)["seed"], {}, []
+    try:
+        for ep in episodes:
+            if ep.task not in envs:
+                envs[ep.task] = MetaWorldEnv(get_task(ep.task), seed, layout="random")
+            env = envs[ep.task]
+            states, points = [env.reset(ep.seed).state], [env.arm_keypoints()]
+            for action in ep.actions:
+                states.append(env.step(action).state)
+                points.append(env.arm_keypoints())
+            drift = float(np.abs(np.stack(states) - ep.states).max())
+            if drift > 1e-4:
+                raise UsageError(f"replaying {ep.task} {ep.source}-{ep.index:04d} of '{data}' leaves its recorded "
+                                 f"states by {drift:.3g}: the data come from another Meta-World or MuJoCo; "
+                                 "re-make them (`priorzoo distill data`)")  # fmt: skip
+            out.append(np.stack(points))
+    finally:
+        for env in envs.values():
+            env.close()
+    return out
 
 
 def split_episodes(episodes: Sequence, val_fraction: float) -> tuple[list, list]:

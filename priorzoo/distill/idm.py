@@ -10,6 +10,13 @@ MAE (x, y, z, gripper) and the MSE of always predicting the training mean (chanc
 Meta-World the hand trails its action, so (o_t, o_{t+1}) holds little of a_t
 (reports/learned_priors/idm_ceiling.md).
 
+`keypoints` (`--keypoints`) trains the KeypointIDM instead (priorzoo.nets): it learns to locate
+the arm's 17 bodies in every frame, supervised by where the sim puts them
+(`replay_arm_keypoints`), and reads a_t from their motion over the window; the loss is the
+action MSE plus KEYPOINT_WEIGHT x (the heatmaps' cross-entropy to the true positions' cells
+plus the positions' smooth L1 in pixels). It trains on segments of
+SEGMENT consecutive frames, each located once for all the windows inside it.
+
 The checkpoint is a `component`-kind folder named `idm`: not a prior on its own (it needs the
 next frame) but the labeller that `priorzoo distill policy --idm PATH` reads.
 """
@@ -26,14 +33,23 @@ import torch
 import torch.nn.functional as F
 
 from priorzoo.checkpoint import COMPONENT, load_prior_checkpoint
-from priorzoo.distill.data import SOURCES, EpisodeRecord, load_episodes, read_manifest, split_episodes
+from priorzoo.distill.data import (
+    SOURCES,
+    EpisodeRecord,
+    load_episodes,
+    read_manifest,
+    replay_arm_keypoints,
+    split_episodes,
+)
 from priorzoo.distill.pipeline import TrainSettings, chain, command, finite, ship
-from priorzoo.distill.training import FitResult, fit, predict, random_shift
+from priorzoo.distill.training import FitResult, fit, predict, random_shift, shift_images, shift_offsets
 from priorzoo.errors import UsageError
-from priorzoo.nets import InverseDynamics, check_window, network_of
+from priorzoo.nets import InverseDynamics, KeypointIDM, check_window, network_of
 from priorzoo.paths import SHIPPED_IN_CHECKOUT
 
 DIMS = ("x", "y", "z", "gripper")
+SEGMENT = 16  # frames per KeypointIDM training sample
+KEYPOINT_WEIGHT = 1.0  # of the positions' loss (pixels) beside the action MSE
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -44,6 +60,7 @@ class IDMSettings(TrainSettings):
     epochs: int = 50  # Table 1
     lr: float = 1e-4  # Table 1
     window: int = 2  # frames around the transition; the paper's IDM reads 2 (o_t, o_{t+1})
+    keypoints: bool = False  # the KeypointIDM, supervised by the arm's positions in each frame
 
 
 def window_indices(steps: int, window: int) -> np.ndarray:
@@ -77,13 +94,66 @@ class WindowBatches:
         return torch.from_numpy(windows), torch.from_numpy(self.actions[indices])
 
 
+class SegmentBatches:
+    """(SEGMENT frames, their arm keypoints, the actions of the transitions whose window lies
+    inside) samples: every run of SEGMENT consecutive frames of an episode; the frames of a
+    segment get the same shift, and their keypoints move with it."""
+
+    def __init__(self, episodes: Sequence[EpisodeRecord], points: Sequence[np.ndarray], shift: int,
+                 window: int) -> None:  # fmt: skip
+        if not episodes:
+            raise UsageError("no episodes to train the inverse dynamics model on")
+        short = [ep for ep in episodes if len(ep.frames) < SEGMENT]
+        if short:
+            raise UsageError(f"the keypoint IDM trains on {SEGMENT}-frame segments; {short[0].task} "
+                             f"{short[0].source}-{short[0].index:04d} has {len(short[0].frames)} frames")  # fmt: skip
+        self.frames = np.concatenate([ep.frames for ep in episodes])
+        self.points = np.concatenate(points).astype(np.float32)
+        self.actions = np.concatenate([ep.actions for ep in episodes]).astype(np.float32)
+        frame0 = np.cumsum([0] + [len(ep.frames) for ep in episodes[:-1]])
+        action0 = np.cumsum([0] + [ep.steps for ep in episodes[:-1]])
+        runs = [np.arange(len(ep.frames) - SEGMENT + 1) for ep in episodes]
+        self.starts = np.concatenate([f + r for f, r in zip(frame0, runs)])
+        # the first transition whose window o_{t-w/2+1} .. o_{t+w/2} starts at the segment's first frame
+        self.first_action = np.concatenate([a + r + window // 2 - 1 for a, r in zip(action0, runs)])
+        self.size, self.shift, self.window = len(self.starts), shift, window
+
+    def batch(self, indices: np.ndarray, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
+        frames = self.frames[self.starts[indices, None] + np.arange(SEGMENT)]  # (B, L, 3, H, W)
+        points = self.points[self.starts[indices, None] + np.arange(SEGMENT)].copy()  # (B, L, K, 2)
+        actions = self.actions[self.first_action[indices, None] + np.arange(SEGMENT - self.window + 1)]
+        if self.shift:
+            b, length, c, h, w = frames.shape
+            dy, dx = shift_offsets(b, self.shift, rng)
+            frames = shift_images(frames.reshape(b, length * c, h, w), self.shift, dy, dx).reshape(frames.shape)
+            points -= np.stack([dx, dy], 1)[:, None, None, :] - self.shift  # the crop moved the image
+        return torch.from_numpy(frames), torch.from_numpy(points), torch.from_numpy(actions)
+
+
+def keypoint_idm_loss(model: KeypointIDM, frames: torch.Tensor, points: torch.Tensor,
+                      actions: torch.Tensor) -> torch.Tensor:  # fmt: skip
+    b, length = frames.shape[:2]
+    log_heat = model.locator.log_heatmaps(frames.flatten(0, 1))
+    located = model.locator.expected(log_heat).view(b, length, model.keypoints, 2)
+    windows = torch.arange(length - model.window + 1)[:, None] + torch.arange(model.window)
+    predicted = model.from_points(located[:, windows].flatten(0, 1))
+    # the heatmaps' cross-entropy to the true cells pulls a flat map towards its body from the
+    # first step; the positions' own loss then refines them below a cell
+    target = model.locator.target_heatmaps(points.flatten(0, 1))
+    where = -(target * log_heat).flatten(2).sum(-1).mean() + F.smooth_l1_loss(located, points, beta=0.5)
+    return F.mse_loss(predicted.float(), actions.flatten(0, 1)) + KEYPOINT_WEIGHT * where
+
+
 def idm_loss(model: InverseDynamics, windows: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     return F.mse_loss(model(windows).float(), actions)
 
 
-def label_actions(model: InverseDynamics, frames: np.ndarray) -> np.ndarray:
+def label_actions(model: InverseDynamics | KeypointIDM, frames: np.ndarray) -> np.ndarray:
     """Pseudo-actions of one video: (T, 3, 84, 84) frames -> (T-1, 4)."""
-    return predict(model, stack_windows(frames, window_indices(len(frames) - 1, model.window)))
+    windows = window_indices(len(frames) - 1, model.window)
+    if isinstance(model, KeypointIDM):  # each frame located once, not once per window it is in
+        return predict(model.from_points, predict(model.locator, frames)[windows])
+    return predict(model, stack_windows(frames, windows))
 
 
 def action_errors(predicted: np.ndarray, actions: np.ndarray, prefix: str = "") -> dict:
@@ -95,18 +165,25 @@ def action_errors(predicted: np.ndarray, actions: np.ndarray, prefix: str = "") 
 
 
 def train_idm_network(train: Sequence[EpisodeRecord], settings: IDMSettings, fingerprint: dict,
-                      stop_after: int | None = None,
-                      progress: bool = True) -> tuple[InverseDynamics, FitResult]:  # fmt: skip
+                      stop_after: int | None = None, progress: bool = True,
+                      points: Sequence[np.ndarray] | None = None) -> tuple[InverseDynamics | KeypointIDM, FitResult]:
+    """`points`: the training episodes' arm keypoints, for `settings.keypoints`."""  # fmt: skip
     torch.manual_seed(settings.seed)
-    model = InverseDynamics(settings.channels, settings.window)
-    batches = WindowBatches(train, settings.shift, settings.window)
-    result = fit(model, batches, idm_loss, settings.fit_settings(), settings.work_dir, label="idm",
+    if settings.keypoints:
+        model = KeypointIDM(settings.channels, points[0].shape[1], settings.window)
+        batches, loss = SegmentBatches(train, points, settings.shift, settings.window), keypoint_idm_loss
+    else:
+        model = InverseDynamics(settings.channels, settings.window)
+        batches, loss = WindowBatches(train, settings.shift, settings.window), idm_loss
+    result = fit(model, batches, loss, settings.fit_settings(), settings.work_dir, label="idm",
                  fingerprint=fingerprint, stop_after=stop_after, progress=progress)  # fmt: skip
     return model, result
 
 
-def evaluate_idm(model: InverseDynamics, train: Sequence[EpisodeRecord], val: Sequence[EpisodeRecord]) -> dict:
-    """Held-out action errors, per source too, beside the chance level (the training mean)."""
+def evaluate_idm(model: InverseDynamics | KeypointIDM, train: Sequence[EpisodeRecord], val: Sequence[EpisodeRecord],
+                 val_points: Sequence[np.ndarray] | None = None) -> dict:  # fmt: skip
+    """Held-out action errors, per source too, beside the chance level (the training mean); with
+    `val_points`, also how far the located keypoints are from the true ones (RMS per coordinate)."""
     mean = np.concatenate([ep.actions for ep in train]).mean(0)
     metrics = {}
     for source in (None, *SOURCES):
@@ -118,6 +195,9 @@ def evaluate_idm(model: InverseDynamics, train: Sequence[EpisodeRecord], val: Se
         truth = np.concatenate([ep.actions for ep in eps])
         metrics.update(action_errors(pred, truth, prefix))
         metrics[f"{prefix}chance_mse"] = float(np.mean((truth - mean) ** 2))
+    if val_points is not None:
+        miss = np.concatenate([predict(model.locator, ep.frames) for ep in val]) - np.concatenate(val_points)
+        metrics["val_keypoint_rms_px"] = float(np.sqrt(np.mean(miss**2)))
     return metrics
 
 
@@ -138,20 +218,27 @@ def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool
     manifest = read_manifest(settings.data)
     episodes = load_episodes(settings.data, settings.sources)
     train, val = split_episodes(episodes, settings.val_fraction)
+    points = {}
+    if settings.keypoints:
+        points = {"train": replay_arm_keypoints(settings.data, train), "val": replay_arm_keypoints(settings.data, val)}
     arch = {"network": "idm", "channels": settings.channels, "size": settings.size, "image_size": 84,
-            "window": settings.window}  # fmt: skip
+            "window": settings.window, **({"keypoints": points["train"][0].shape[1]} if points else {})}  # fmt: skip
     actions = np.concatenate([ep.actions for ep in train])
     fingerprint = {"arch": arch, "data": manifest["command"], "shift": settings.shift,
                    "actions": hashlib.sha1(actions.tobytes()).hexdigest()}  # fmt: skip
-    model, result = train_idm_network(train, settings, fingerprint, stop_after, progress)
+    model, result = train_idm_network(train, settings, fingerprint, stop_after, progress, points.get("train"))
     if not result.finished:
         return None
-    metrics = {**evaluate_idm(model, train, val), "train_loss": result.epoch_losses[-1]}
+    metrics = {**evaluate_idm(model, train, val, points.get("val")), "train_loss": result.epoch_losses[-1]}
     pairs = sum(ep.steps for ep in train)
     held = sum(ep.steps for ep in val)
+    network = (f"the motion of the arm's {arch['keypoints']} bodies, located in {window_text(settings.window)} "
+               f"(priorzoo.nets.KeypointIDM, {settings.channels} planes; supervised by the sim's positions of the "
+               f"bodies, loss weight {KEYPOINT_WEIGHT:g}; batches of {SEGMENT}-frame segments)"
+               if settings.keypoints else f"{window_text(settings.window)} (the paper's appendix A.3 "
+               f"architecture at {settings.size} size: {settings.channels} planes)")  # fmt: skip
     description = (
-        f"Inverse dynamics model: a_t from {window_text(settings.window)} (the paper's appendix A.3 "
-        f"architecture at {settings.size} size: {settings.channels} planes). Not a prior by itself: it "
+        f"Inverse dynamics model: a_t from {network}. Not a prior by itself: it "
         "labels task videos with pseudo-actions for `priorzoo distill policy --idm PATH`. "
         f"Data: {len(train)} training episodes ({pairs} frame pairs) of {', '.join(settings.sources)} "
         f"rollouts on {len(manifest['tasks'])} tasks, noise std {manifest['noise']:g} for the noisy "

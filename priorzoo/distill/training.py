@@ -75,12 +75,18 @@ class FitResult:
 
 def random_shift(frames: np.ndarray, pad: int, rng: np.random.Generator) -> np.ndarray:
     """Shift each (C, H, W) image of a batch by up to `pad` pixels, replicating the border."""
-    if pad == 0:
-        return frames
-    b, _, h, w = frames.shape
+    return shift_images(frames, pad, *shift_offsets(len(frames), pad, rng)) if pad else frames
+
+
+def shift_offsets(n: int, pad: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(dy, dx) crop offsets in [0, 2 * pad] of `n` images: image i moves by (pad - dy, pad - dx)."""
+    return tuple(rng.integers(0, 2 * pad + 1, size=(2, n)))
+
+
+def shift_images(frames: np.ndarray, pad: int, dy: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    _, _, h, w = frames.shape
     padded = np.pad(frames, ((0, 0), (0, 0), (pad, pad), (pad, pad)), mode="edge")
-    dy, dx = rng.integers(0, 2 * pad + 1, size=(2, b))
-    return np.stack([padded[i, :, dy[i] : dy[i] + h, dx[i] : dx[i] + w] for i in range(b)])
+    return np.stack([padded[i, :, dy[i] : dy[i] + h, dx[i] : dx[i] + w] for i in range(len(frames))])
 
 
 class FrameBatches:
