@@ -68,7 +68,7 @@ def test_unfinished_runs_and_missing_figures_do_not_count(tmp_path):
     runs = {("a", "x", 1): [0.0, 1.0, 1.0], ("a", "y", 1): [0.0, 0.0]}  # y still running
     write_figure(tmp_path / "fig", runs)
     both = Claim("c", "fig", (Better("x", "y"), Solves("x", 1)), "")
-    assert verdicts(tmp_path, both) == ["not run yet"]  # the weakest check decides
+    assert verdicts(tmp_path, both) == ["in progress"]  # one check met, the other not run yet: not settled
     assert verdicts(tmp_path, Claim("c", "fig", (Solves("x", 1),), "")) == ["reproduced"]
     assert verdicts(tmp_path, Claim("c", "nowhere", (Solves("x", 1),), "")) == ["not run yet"]
 
@@ -102,3 +102,11 @@ def test_a_figure_with_tasks_still_to_run_is_in_progress(tmp_path):
     assert table.measured[0] == "x solves 1 of 1 task(s), median 0.5k frames (2 seed(s); claim: >= 6)"
     # restricted to the tasks that ran, a comparison is judged
     assert verdicts(tmp_path, Claim("c", "fig6", (Better("x", "y", tasks=("drawer-open",)),), "")) == ["not reproduced"]
+
+
+def test_a_claim_with_some_checks_run_is_in_progress(tmp_path):
+    """Of a claim's two comparisons only one has finished runs of both sides: started, not settled."""
+    runs = {("drawer-open", v, seed): [0.0, 1.0, 1.0] for v in ("x", "y") for seed in (1, 2)}
+    write_figure(tmp_path / "fig", runs)
+    both = Claim("c", "fig", (Better("x", "y"), Better("y", "z")), "")
+    assert verdicts(tmp_path, both, Claim("c", "fig", (Better("y", "z"),), "")) == ["in progress", "not run yet"]

@@ -15,7 +15,8 @@ it is as reproduced as its weakest check. Two kinds of check, both fixed before 
   of n or more, not reproduced below.
 
 A check whose variants have no finished run in the figure's directory is "not run yet", and so is
-its claim. Only runs that reached their frames count (a run in progress would pull its seed mean
+its claim when no check of it has run; a claim with some checks measured and others not yet is
+"in progress". Only runs that reached their frames count (a run in progress would pull its seed mean
 down), so the table can be rendered at any point of a long reproduction; a check measured on
 fewer tasks than its figure's suite holds is "in progress" (its numbers so far are shown), unless
 nothing the other tasks could add would change it (a `Solves` already met).
@@ -153,6 +154,8 @@ def claims_table(reports: Path, claims: tuple[Claim, ...] = CLAIMS) -> pd.DataFr
         checks = [c.check(table, tasks) if table is not None else ("not run yet", "no finished run")
                   for c in claim.checks]  # fmt: skip
         verdict = min((v for v, _ in checks), key=VERDICTS.index)
+        if verdict == "not run yet" and any(v != "not run yet" for v, _ in checks):
+            verdict = "in progress"  # started: some of its checks have finished runs
         rows.append(dict(claim=claim.text, figure=claim.figure, measured="; ".join(m for _, m in checks),
                          verdict=verdict, differs=claim.differs))  # fmt: skip
     return pd.DataFrame(rows, columns=["claim", "figure", "measured", "verdict", "differs"])
