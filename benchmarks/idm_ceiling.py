@@ -28,7 +28,7 @@ import zlib
 import numpy as np
 
 from priorzoo.distill.idm import DIMS, window_indices
-from priorzoo.envs import ARM_BODIES, MetaWorldEnv
+from priorzoo.envs import MetaWorldEnv
 from priorzoo.tasks import PAPER_TASKS, get_task
 
 
@@ -37,8 +37,7 @@ def random_episodes(task: str, episodes: int, seed: int, size: int) -> list[dict
     (T+1, bodies, 2: the camera's view of each arm body), `hand` (T+1, 1, 2), `action` (T, 4)."""
     rng = np.random.default_rng([seed, zlib.crc32(task.encode())])
     env = MetaWorldEnv(get_task(task), seed=seed, image_size=size)
-    model = env.unwrapped.model
-    hand = [model.body(i).name for i in range(model.nbody) if model.body(i).name.startswith(ARM_BODIES)].index("hand")
+    hand = env.arm_bodies.index("hand")
     out = []
     for e in range(episodes):
         states, points, actions = [env.reset(int(rng.integers(2**31))).state[:4]], [env.arm_keypoints()], []

@@ -21,6 +21,7 @@ at the end.
 from __future__ import annotations
 
 import atexit
+import functools
 import os
 import weakref
 from dataclasses import dataclass, field
@@ -91,7 +92,6 @@ class MetaWorldEnv:
         self.action_repeat, self.image_size = action_repeat, image_size
         self.camera = camera or task.camera
         env = ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{task.env_id}-goal-observable"](seed=seed)
-        self._arm = None  # (camera id, body ids), once arm_keypoints is called
         env.max_path_length = task.horizon
         # Draw layouts from the env's own seeded generator, never from the global numpy RNG.
         env.seeded_rand_vec = True
@@ -101,9 +101,7 @@ class MetaWorldEnv:
         if render:
             import mujoco
 
-            if mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_CAMERA, self.camera) < 0:
-                cams = [env.model.camera(i).name for i in range(env.model.ncam)]
-                raise UsageError(f"unknown camera '{self.camera}'; accepted: {', '.join(cams)}")
+            _ = self.camera_id  # an unknown camera is refused before a renderer exists
             env.model.vis.quality.offsamples = 0
             env.model.light_castshadow[:] = 0
             env.model.mat_reflectance[:] = 0
@@ -147,21 +145,35 @@ class MetaWorldEnv:
     def _frame(self, render: bool) -> np.ndarray | None:
         return self.render() if render and self._renderer is not None else None
 
+    @functools.cached_property
+    def camera_id(self) -> int:
+        """MuJoCo's id of this env's camera; a camera the scene does not have is refused."""
+        import mujoco
+
+        model = self._env.model
+        camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, self.camera)
+        if camera < 0:
+            cams = [model.camera(i).name for i in range(model.ncam)]
+            raise UsageError(f"unknown camera '{self.camera}'; accepted: {', '.join(cams)}")
+        return camera
+
+    @functools.cached_property
+    def arm_bodies(self) -> list[str]:
+        """The names of the arm's bodies (ARM_BODIES), in MuJoCo's body order: arm_keypoints' rows."""
+        model = self._env.model
+        return [model.body(i).name for i in range(model.nbody) if model.body(i).name.startswith(ARM_BODIES)]
+
+    @functools.cached_property
+    def _arm_ids(self) -> list[int]:
+        return [self._env.model.body(name).id for name in self.arm_bodies]
+
     def arm_keypoints(self) -> np.ndarray:
-        """(17, 2) float32: where each of the arm's bodies (ARM_BODIES, in body order) is now in this
+        """(17, 2) float32: where each of the arm's bodies (`arm_bodies`, in that order) is now in this
         env's frame, as (column, row) in pixels of the upright image_size frame, sub-pixel: its
         origin through a pinhole at the camera's pose and vertical field of view, as MuJoCo
         renders. Needs no renderer. The labels a frame model can learn to read the arm's pose
         from (a single camera shows the hand's depth only through it: idm_ceiling.md)."""
-        import mujoco
-
-        model, data = self._env.model, self._env.data
-        if self._arm is None:
-            camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, self.camera)
-            if camera < 0:
-                raise UsageError(f"unknown camera '{self.camera}'")
-            self._arm = camera, [i for i in range(model.nbody) if model.body(i).name.startswith(ARM_BODIES)]
-        camera, bodies = self._arm
+        model, data, camera, bodies = self._env.model, self._env.data, self.camera_id, self._arm_ids
         focal = self.image_size / (2 * np.tan(np.radians(model.cam_fovy[camera]) / 2))
         relative = (data.xpos[bodies] - data.cam_xpos[camera]) @ data.cam_xmat[camera].reshape(3, 3)
         # the camera looks down its -z; render() flips MuJoCo's rows, so the rows run along its +y

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from priorzoo.envs import ARM_BODIES, MetaWorldEnv
+from priorzoo.envs import MetaWorldEnv
 from priorzoo.errors import UsageError
 from priorzoo.tasks import PAPER_TASKS, get_task, list_tasks
 
@@ -171,8 +171,7 @@ def test_arm_keypoints_are_where_the_frame_shows_the_arm(name, size):
     model, data = env.unwrapped.model, env.unwrapped.data
     seg = mujoco.Renderer(model, size, size)
     seg.enable_segmentation_rendering()
-    arm = [i for i in range(model.nbody) if model.body(i).name.startswith(ARM_BODIES)]
-    pads = [(k, body) for k, body in enumerate(arm) if model.body(body).name in ("leftpad", "rightpad")]
+    pads = [(k, model.body(name).id) for k, name in enumerate(env.arm_bodies) if name in ("leftpad", "rightpad")]
     checked = 0
     env.reset(0)
     try:
