@@ -24,6 +24,7 @@ from priorzoo.report import (
     stratified_bootstrap_ci,
     write_report,
 )
+from priorzoo.report.sweep import sweep_table
 
 FRAMES = [0, 10_000, 20_000, 30_000, 40_000, 50_000]
 # A: 1.0 from 20k on every seed; B: never above 0.5; C: 0.9 on every seed from 30k, never 1.0
@@ -249,3 +250,19 @@ def test_sweep_draws_variants_against_their_value(tmp_path, results):
     assert "## Sweep" in text and "](sweep.png)" in text and "| 0 of 2 " in text
     assert (tmp_path / "rep" / "sweep.png").is_file() and (tmp_path / "rep" / "sweep.pdf").is_file()
     assert "## Sweep" not in write_report(df, tmp_path / "plain", lines, n_boot=300).read_text()
+
+
+def test_sweep_of_a_partial_suite_covers_the_tasks_all_variants_share(tmp_path, results):
+    """While one swept variant has runs on t1 only, every point is over t1 (not A and B over t1
+    and t2 beside C over t1), and the README names the task; no shared task: nothing drawn."""
+    df = results[(results.variant != "C") | (results.task == "t1")]
+    sweep = ("noise (%)", {"A": 0, "C": 20, "B": 50})
+    table = sweep_table(df, None, sweep[1], n_boot=200)
+    assert list(table.n_tasks) == [1, 1, 1]
+    b_t1 = df[(df.variant == "B") & (df.task == "t1") & (df.frame == FRAMES[-1])]
+    assert table.final.iloc[-1] == pytest.approx(b_t1.success_rate.mean())  # B differs on t2: left out
+    assert "covers the 1 task(s) all swept variants have runs on: t1." in (
+        write_report(df, tmp_path / "rep", None, n_boot=200, sweep=sweep).read_text())
+    apart = df[((df.variant == "C") & (df.task == "t1")) | ((df.variant == "A") & (df.task == "t2"))]
+    text = write_report(apart, tmp_path / "rep", None, n_boot=200, sweep=sweep).read_text()
+    assert "No task has runs of every swept variant yet" in text and not (tmp_path / "rep" / "sweep.png").exists()

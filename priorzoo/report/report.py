@@ -54,7 +54,7 @@ from priorzoo.report.stats import (
     threshold_column,
     validate_results,
 )
-from priorzoo.report.sweep import plot_sweep, sweep_table
+from priorzoo.report.sweep import plot_sweep, shared_tasks, sweep_table
 from priorzoo.report.videos import run_videos, still
 
 NOT_REACHED = "not reached"
@@ -395,9 +395,14 @@ def _sweep_md(df: pd.DataFrame, pl: pd.DataFrame | None, out_dir: Path, sweep: t
               n_boot: int, seed: int) -> str | None:  # fmt: skip
     """sweep.png/.pdf and sweep.csv; the README's section (None: no swept variant has runs)."""
     label, values = sweep
-    table = sweep_table(df, pl, values, n_boot=n_boot, seed=seed)
-    if table.empty:
+    if not df.variant.isin(list(values)).any():
         return None
+    tasks = shared_tasks(df, values)
+    if not tasks:
+        for stale in ("sweep.png", "sweep.pdf", "sweep.csv"):  # from an earlier render of this report
+            (out_dir / stale).unlink(missing_ok=True)
+        return "No task has runs of every swept variant yet: nothing to draw."
+    table = sweep_table(df, pl, values, n_boot=n_boot, seed=seed)
     save_figure(plot_sweep(table, label), out_dir / "sweep")
     table.to_csv(out_dir / "sweep.csv", index=False, float_format="%.6g")
     shown = pd.DataFrame({
@@ -410,7 +415,8 @@ def _sweep_md(df: pd.DataFrame, pl: pd.DataFrame | None, out_dir: Path, sweep: t
     return (f"![Sweep](sweep.png)\n\nFinal success: mean over every run with a 95% stratified-bootstrap interval; "
             "frames to 90%: the seed-mean curve's first evaluation at 90%, averaged over tasks, a task that never "
             "gets there counting as its budget; prior alone: the variant's policy prior executed on its own, mean "
-            f"over the same tasks. [PDF](sweep.pdf), [CSV](sweep.csv)\n\n{_md(shown)}")
+            f"over the same tasks. Every point covers the {len(tasks)} task(s) all swept variants have runs on: "
+            f"{', '.join(tasks)}. [PDF](sweep.pdf), [CSV](sweep.csv)\n\n{_md(shown)}")
 
 
 def _readme(df, pl, meta, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, title, videos_md=None,

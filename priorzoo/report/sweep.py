@@ -32,7 +32,11 @@ def sweep_table(results: pd.DataFrame, prior_lines: pd.DataFrame | None, values:
     """One row per swept variant present, in the order of its value: final success (mean over all
     runs, stratified-bootstrap 95% CI), frames to 90% (the seed-mean curve's, averaged over tasks;
     a task that never reaches 90% counts as its last evaluated frame, the budget), how many tasks
-    reached 90%, and the mean success of the variant's policy prior alone over the same tasks."""
+    reached 90%, and the mean success of the variant's policy prior alone over the same tasks.
+    Every row covers the same tasks, those all present swept variants have runs on (a partial
+    suite would otherwise draw averages over different task sets as one curve); no shared task:
+    an empty table."""
+    results = results[results.task.isin(shared_tasks(results, values))]
     by_variant = scores_by_task(final_scores(results))
     ft = frames_to_threshold(results, (0.9,))
     rows = []
@@ -54,6 +58,13 @@ def sweep_table(results: pd.DataFrame, prior_lines: pd.DataFrame | None, values:
                          final=mean, final_low=low, final_high=high, frames_to_90=float(frames.mean()),
                          reached_90=int(reached.sum()), prior_alone=alone))  # fmt: skip
     return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def shared_tasks(results: pd.DataFrame, values: dict[str, float]) -> list[str]:
+    """The tasks on which every swept variant that has runs has some, sorted."""
+    swept = results[results.variant.isin(list(values))]
+    per_variant = [set(g.task) for _, g in swept.groupby("variant")]
+    return sorted(set.intersection(*per_variant)) if per_variant else []
 
 
 def plot_sweep(table: pd.DataFrame, label: str) -> Figure:
