@@ -31,7 +31,7 @@ from priorzoo.distill.idm import (
 from priorzoo.distill.indomain_vip import VIPSettings, run_vip, vip_loss
 from priorzoo.distill.policy import PolicySettings, run_policy
 from priorzoo.distill.report import LEARNED, write_quality_report
-from priorzoo.distill.success import SuccessSettings, choose_threshold, run_success
+from priorzoo.distill.success import SuccessSettings, choose_threshold, error_rates, run_success
 from priorzoo.distill.training import FitSettings, fit, predict
 from priorzoo.distill.videos import load_videos
 from priorzoo.errors import UsageError
@@ -87,7 +87,12 @@ def test_data_layout_and_determinism(tiny_data):
 def test_idm_checkpoint(tiny_idm):
     model, config = load_idm(tiny_idm)
     assert isinstance(model, InverseDynamics) and config["tasks"] == list(TASKS)
-    assert {"val_mse", "val_chance_mse", "val_mae_gripper"} <= set(config["metrics"])
+    m = config["metrics"]
+    assert {"val_mse", "val_chance_mse", "val_mae_gripper"} <= set(m)
+    dims = ("x", "y", "z", "gripper")
+    assert np.mean([m[f"val_mse_{d}"] for d in dims]) == pytest.approx(m["val_mse"])
+    chance = [m[f"val_mse_{d}"] / m[f"val_mse_over_chance_{d}"] for d in dims]  # per-dimension chance MSEs
+    assert np.mean(chance) == pytest.approx(m["val_chance_mse"])
     cmd = config["train_command"]
     assert cmd.startswith("priorzoo distill data ") and " && priorzoo distill idm " in cmd and "--epochs 1" in cmd
     assert sorted(p.name for p in tiny_idm.iterdir()) == ["README.md", "config.json", "model.safetensors"]
@@ -330,6 +335,21 @@ def test_threshold_minimises_fp_plus_fn():
     prob = np.concatenate([np.linspace(0, 0.3, 90), np.linspace(0.6, 0.9, 10)])
     t = choose_threshold(prob, truth)
     assert 0.3 <= t < 0.6 and choose_threshold(prob, np.zeros(100, bool)) == 0.5
+
+
+def test_threshold_within_an_fn_budget_has_the_fewest_false_positives():
+    """Overlapping classes: an FN budget moves the threshold up, trading misses for fewer false
+    positives, as far as the budget allows and no farther."""
+    rng = np.random.default_rng(0)
+    truth = np.array([0] * 900 + [1] * 100, bool)
+    prob = np.clip(np.concatenate([rng.normal(0.3, 0.15, 900), rng.normal(0.7, 0.15, 100)]), 0, 1)
+    balanced = choose_threshold(prob, truth)
+    for budget in (0.05, 0.2):
+        t = choose_threshold(prob, truth, max_fn=budget)
+        assert error_rates(prob > t, truth)[1] <= budget < error_rates(prob > t + 0.01, truth)[1]  # the highest
+    loose = choose_threshold(prob, truth, max_fn=0.2)
+    assert loose > balanced and error_rates(prob > loose, truth)[0] < error_rates(prob > balanced, truth)[0]
+    assert choose_threshold(prob, truth, max_fn=0.0) < balanced  # no miss allowed: more false positives
 
 
 def test_video_folders_png_and_mp4(tmp_path):

@@ -138,8 +138,11 @@ def success(
     size: Size = None, epochs: Epochs = None, batch_size: BatchSize = None, lr: Lr = None,
     weight_decay: WeightDecay = None, grad_clip: GradClip = None, shift: Shift = None,
     val_fraction: ValFraction = None, seed: Seed = None, bf16: Bf16 = False, device: Device = None,
-    eval_episodes: EvalEpisodes = None, report_csv: ReportCsv = None, stop_after: StopAfter = None,
-    threads: Threads = 1,
+    eval_episodes: EvalEpisodes = None, report_csv: ReportCsv = None,
+    max_fn: Annotated[Optional[float], typer.Option(
+        help="choose the threshold with the fewest false positives whose held-out FN rate is at most this "
+             "(default: minimise FP + FN rate)", callback=bounded(0, 1))] = None,
+    stop_after: StopAfter = None, threads: Threads = 1,
 ) -> None:  # fmt: skip
     """Train the success classifier on frames labelled by ground-truth success; threshold from held-out episodes."""
     options = dict(locals())  # the options only: taken before any import

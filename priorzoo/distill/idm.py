@@ -4,7 +4,8 @@ The paper trains it on DrQ-v2's 1M-frame replay buffers; here the data are noisy
 random-action episodes (`priorzoo distill data`): both the states a task's solution passes
 through and the wide action coverage of random play. Loss: MSE to the executed action. Held-out
 error: whole episodes per task and source (`--val-fraction`), reported as MSE, per-dimension
-MAE (x, y, z, gripper) and the MSE of always predicting the training mean (chance).
+MSE and MAE (x, y, z, gripper), the MSE of always predicting the training mean (chance) and, per
+dimension, the ratio of the two (`mse_over_chance_x`, ...).
 
 `window` > 2 (`--window`) reads the frames o_{t-w/2+1} .. o_{t+w/2} around the transition: in
 Meta-World the hand trails its action, so (o_t, o_{t+1}) holds little of a_t
@@ -157,9 +158,10 @@ def label_actions(model: InverseDynamics | KeypointIDM, frames: np.ndarray) -> n
 
 
 def action_errors(predicted: np.ndarray, actions: np.ndarray, prefix: str = "") -> dict:
-    """MSE (mean over dimensions) and per-dimension MAE of predicted actions."""
+    """MSE (mean over dimensions), per-dimension MSE and per-dimension MAE of predicted actions."""
     diff = predicted - actions
     out = {f"{prefix}mse": float(np.mean(diff**2))}
+    out.update({f"{prefix}mse_{d}": float(v) for d, v in zip(DIMS, (diff**2).mean(0))})
     out.update({f"{prefix}mae_{d}": float(v) for d, v in zip(DIMS, np.abs(diff).mean(0))})
     return out
 
@@ -194,7 +196,10 @@ def evaluate_idm(model: InverseDynamics | KeypointIDM, train: Sequence[EpisodeRe
         pred = np.concatenate([label_actions(model, ep.frames) for ep in eps])
         truth = np.concatenate([ep.actions for ep in eps])
         metrics.update(action_errors(pred, truth, prefix))
-        metrics[f"{prefix}chance_mse"] = float(np.mean((truth - mean) ** 2))
+        chance = ((truth - mean) ** 2).mean(0)
+        metrics[f"{prefix}chance_mse"] = float(chance.mean())
+        for d, c in zip(DIMS, chance):  # the issue's bar: at most 0.5 for x, y, z on random actions
+            metrics[f"{prefix}mse_over_chance_{d}"] = metrics[f"{prefix}mse_{d}"] / float(c)
     if val_points is not None:
         miss = np.concatenate([predict(model.locator, ep.frames) for ep in val]) - np.concatenate(val_points)
         metrics["val_keypoint_rms_px"] = float(np.sqrt(np.mean(miss**2)))

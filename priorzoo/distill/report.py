@@ -17,8 +17,8 @@ from priorzoo.priors.quality import load_rows, markdown
 
 LEARNED = {(COMPONENT, "idm"), ("policy", "distilled"), ("success", "classifier"), ("value", "vip-indomain")}
 HEADLINE = {
-    "idm": ("val_mse", "val_chance_mse", "val_mae_x", "val_mae_y", "val_mae_z", "val_mae_gripper", "val_noisy_mse",
-            "val_noisy_chance_mse", "val_random_mse", "val_random_chance_mse"),
+    "idm": ("val_mse", "val_chance_mse", *(f"val_{source}_mse_over_chance_{d}" for source in ("random", "noisy")
+                                          for d in ("x", "y", "z", "gripper")), "val_keypoint_rms_px"),
     "distilled": ("mean_success_rate", "mean_action_l2", "label_mse", "val_true_mse"),
     "classifier": ("pooled_fp_rate", "pooled_fn_rate", "mean_fp_rate", "mean_fn_rate", "val_fp_rate", "val_fn_rate",
                    "threshold"),
@@ -54,8 +54,8 @@ def write_quality_report(root: Path, csv: Path, out: Path) -> Path:
             spec = "(labels videos for policy=distilled)"
         lines.append(f"| `{name}` | {spec} | {len(config['tasks'])} | {shown} |")
     lines += ["", "The inverse dynamics model is no prior by itself; its error is on held-out episodes of "
-              "its data (MSE over the 4 action dimensions, MAE per dimension; chance = always the mean "
-              "action).", ""]  # fmt: skip
+              "its data (MSE over the 4 action dimensions; per dimension and source, MSE over the chance MSE "
+              "of always predicting the mean action: 1 = no signal).", ""]  # fmt: skip
     if table is not None and len(table):
         episodes = sorted(set(table.episodes))
         lines += [f"## Quality alone, per task ({', '.join(map(str, episodes))} episodes per task)", "",

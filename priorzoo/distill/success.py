@@ -5,8 +5,11 @@ signal, 1.7% false positives and 9.9% false negatives. Here: every frame of a da
 noisy-expert and random episodes, labelled by Meta-World's per-step success flag; the network is
 the policy's (downsample model + one-hot MLP) with one logit. Positives are rare (random play
 almost never succeeds), so the loss weighs them by negatives / positives; the decision threshold
-on the predicted probability is the one that minimises FP rate + FN rate on the held-out
-episodes, and is part of the checkpoint (`arch.threshold`).
+on the predicted probability is chosen on the held-out episodes and is part of the checkpoint
+(`arch.threshold`): by default the one that minimises FP rate + FN rate; with `max_fn`
+(`--max-fn`), the highest one whose FN rate stays within it, i.e. the fewest false positives
+that FN budget allows. For a reward, a false positive costs more than a false negative: it pays
+the success bonus for a failure, where a miss only withholds it once.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ class SuccessSettings(PriorSettings):
     sources: tuple[str, ...] = SOURCES
     epochs: int = 20
     lr: float = 5e-4  # the policy's (same network); the paper gives none for this model
+    max_fn: float | None = None  # held-out FN budget of the threshold (None: minimise FP + FN)
 
 
 def frame_samples(episodes: list[EpisodeRecord], tasks: list[str], shift: int) -> FrameBatches:
@@ -56,12 +60,21 @@ def error_rates(predicted: np.ndarray, truth: np.ndarray) -> tuple[float, float]
     return float(fp), float(fn)
 
 
-def choose_threshold(prob: np.ndarray, truth: np.ndarray) -> float:
-    """The threshold minimising FP rate + FN rate (the lowest such, for ties); 0.5 without both classes."""
+def choose_threshold(prob: np.ndarray, truth: np.ndarray, max_fn: float | None = None) -> float:
+    """The threshold minimising FP rate + FN rate (the lowest such, for ties) or, with `max_fn`, the
+    highest whose FN rate is at most `max_fn` (the lowest threshold if none is); 0.5 without both
+    classes."""
     if truth.all() or not truth.any():
         return 0.5
-    costs = [sum(error_rates(prob > t, truth)) for t in THRESHOLDS]
-    return float(THRESHOLDS[int(np.argmin(costs))])
+    rates = np.array([error_rates(prob > t, truth) for t in THRESHOLDS])
+    if max_fn is None:
+        return float(THRESHOLDS[int(np.argmin(rates.sum(1)))])
+    within = np.flatnonzero(rates[:, 1] <= max_fn)
+    return float(THRESHOLDS[within[-1]] if len(within) else THRESHOLDS[0])
+
+
+def threshold_rule(max_fn: float | None) -> str:
+    return "minimises FP + FN rate" if max_fn is None else f"is the highest with an FN rate of at most {max_fn:.1%}"
 
 
 def run_success(settings: SuccessSettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
@@ -94,7 +107,7 @@ def run_success(settings: SuccessSettings, stop_after: int | None = None, progre
     held = frame_samples(val, tasks, 0)
     prob = success_probability(model, held.frames, held.task_ids)
     truth = held.targets[:, 0] > 0.5
-    threshold = choose_threshold(prob, truth)
+    threshold = choose_threshold(prob, truth, settings.max_fn)
     fp, fn = error_rates(prob > threshold, truth)
     metrics = {"threshold": threshold, "val_fp_rate": fp, "val_fn_rate": fn, "val_frames": held.size,
                "val_positives": int(truth.sum()), "train_frames": data.size, "train_positives": positives,
@@ -105,7 +118,7 @@ def run_success(settings: SuccessSettings, stop_after: int | None = None, progre
         f"frame -> success if its probability exceeds {threshold:.2f}. Data: {data.size} frames "
         f"({positives} successful) of {len(train)} {' and '.join(settings.sources)} episodes on "
         f"{len(tasks)} tasks (the paper: 50k frames), labelled by Meta-World's success flag; the "
-        f"threshold minimises FP + FN rate on {held.size} held-out frames ({len(val)} episodes): "
+        f"threshold {threshold_rule(settings.max_fn)} on {held.size} held-out frames ({len(val)} episodes): "
         f"FP {fp:.1%}, FN {fn:.1%} there (the paper: 1.7% / 9.9%). "
         f"Training: AdamW lr {settings.lr:g}, weight decay {settings.weight_decay:g}, cosine schedule, "
         f"grad clip {settings.grad_clip:g}, batch {settings.batch_size}, {settings.epochs} epochs "
