@@ -40,7 +40,7 @@ from priorzoo.errors import UsageError
 IMAGE_SIZE = 84  # the pooling arithmetic above gives 2x2 only from 84x84
 ACTION_DIM = 4
 HIDDEN = 64  # the appendix's MLP width
-SIZES = {"paper": 128, "cpu": 32}  # planes of the downsample model
+SIZES = {"paper": 128, "cpu": 32, "small": 16}  # planes of the downsample model (or the keypoint locator)
 NETWORKS = ("idm", "policy", "success", "vip")
 
 
@@ -130,7 +130,8 @@ class KeypointLocator(nn.Module):
         if frames.shape[-2:] != (IMAGE_SIZE, IMAGE_SIZE):
             raise ValueError(f"the keypoint locator takes {IMAGE_SIZE}x{IMAGE_SIZE} images, "
                              f"got {tuple(frames.shape[-2:])}")
-        heat = self.trunk(frames.float() / 255.0).float()
+        # channels_last: ~1.5x faster convolutions on a CPU (oneDNN's native layout), same values
+        heat = self.trunk((frames.float() / 255.0).contiguous(memory_format=torch.channels_last)).float()
         return torch.log_softmax(heat.flatten(2), -1).view(heat.shape)
 
     def expected(self, log_heatmaps: torch.Tensor) -> torch.Tensor:

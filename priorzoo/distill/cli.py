@@ -26,7 +26,7 @@ app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_
 
 Out = Annotated[Optional[Path], typer.Option(help="checkpoint folder to write")]
 Work = Annotated[Optional[Path], typer.Option(help="training state (resumed); default runs/distill/<out's name>")]
-Size = Annotated[Optional[str], typer.Option(help="paper (128 planes) or cpu (32)")]
+Size = Annotated[Optional[str], typer.Option(help="paper (128 planes), cpu (32) or small (16)")]
 Epochs = Annotated[Optional[int], typer.Option(help="passes over the training samples", callback=POSITIVE)]
 BatchSize = Annotated[Optional[int], typer.Option(help="minibatch size (Table 1: 256)", callback=POSITIVE)]
 Lr = Annotated[Optional[float], typer.Option(help="AdamW learning rate, cosine-decayed to 0", callback=bounded(0, above=True))]

@@ -199,7 +199,7 @@ def evaluate_idm(model: InverseDynamics | KeypointIDM, train: Sequence[EpisodeRe
         chance = ((truth - mean) ** 2).mean(0)
         metrics[f"{prefix}chance_mse"] = float(chance.mean())
         for d, c in zip(DIMS, chance):  # the bar: at most 0.5 for x, y, z on random actions
-            metrics[f"{prefix}mse_over_chance_{d}"] = metrics[f"{prefix}mse_{d}"] / float(c)
+            metrics[f"{prefix}mse_over_chance_{d}"] = metrics[f"{prefix}mse_{d}"] / c if c > 0 else float("nan")
     if val_points is not None:
         miss = np.concatenate([predict(model.locator, ep.frames) for ep in val]) - np.concatenate(val_points)
         metrics["val_keypoint_rms_px"] = float(np.sqrt(np.mean(miss**2)))

@@ -40,7 +40,7 @@ QUALITY_CACHE = "quality.csv"
 class TrainSettings:
     out: Path
     work: Path | None = None  # default runs/distill/<out's name>
-    size: str = "cpu"  # "paper" (128 planes) or "cpu" (32)
+    size: str = "cpu"  # "paper" (128 planes), "cpu" (32) or "small" (16)
     epochs: int
     batch_size: int = 256
     lr: float
