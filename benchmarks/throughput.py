@@ -14,6 +14,14 @@ Prints, all measured in this one process (so the ratios share the machine's load
      frames/s with 84x84 rendering.
 Requires the `baselines` extra (stable-baselines3) for part 1's comparison.
 
+    python benchmarks/throughput.py --frame-priors [--members 3] [--threads 1]
+
+instead prints what the frame-reading priors cost per frame: rendering (84x84, and 42x42 to see
+whether the size matters), and each shipped learned prior's network called on 1 frame, on one
+frame of each of `--members` grouped runs at once (what batching the per-step call across a
+group could buy), and on a whole episode at once (how the trainer calls a prior nothing acts
+on), in fp32 and in bf16 autocast; with the largest output difference of bf16 from fp32.
+
     python benchmarks/throughput.py --drqv2 PATH [--threads 2] [--rounds 5]
 
 instead times the pixel update against facebookresearch/drqv2's own `DrQV2Agent.update`, read at
@@ -157,6 +165,45 @@ def pixel_costs() -> dict[str, float]:
     return out
 
 
+def frame_prior_costs(members: int) -> None:
+    """Per-frame costs of rendering and of the shipped learned priors' networks (see the docstring)."""
+    from priorzoo.priors.learned import load_checkpoint
+
+    for size in (84, 42):
+        env = MetaWorldEnv(get_task(TASK), seed=0, render=True, image_size=size)
+        env.reset(0)
+        env.render()
+        print(f"   render {size}x{size}: {per_call(env.render, 200) * 1e3:7.2f} ms a frame")
+        env.close()  # one GL context at a time in a process
+    env = MetaWorldEnv(get_task(TASK), seed=0, render=True)
+    s, frames = env.reset(0), []
+    while not s.last:
+        frames.append(s.frame)
+        s = env.step(np.random.default_rng(len(frames)).uniform(-1, 1, 4).astype(np.float32))
+    env.close()
+    episode = torch.as_tensor(np.stack(frames))
+    shipped = (("policy", "distilled", "distilled-cpu"), ("success", "classifier", "success-classifier-cpu"),
+               ("value", "vip-indomain", "vip-indomain-cpu"))  # fmt: skip
+    print(f"   network per frame (ms) at batch 1 / {members} (grouped runs) / {len(episode)} (an episode), fp32 | bf16")
+    for kind, name, folder in shipped:
+        net, _ = load_checkpoint(Path(__file__).parents[1] / "priorzoo" / "shipped" / folder, kind, name)
+
+        def run(x: torch.Tensor, bf16: bool) -> torch.Tensor:
+            args = (x,) if kind == "value" else (x, torch.zeros(len(x), dtype=torch.long))
+            with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=bf16):
+                return net(*args).float()
+
+        costs = {}
+        for bf16 in (False, True):
+            for b in (1, members, len(episode)):
+                x = episode[:b]
+                run(x, bf16)
+                costs[bf16, b] = per_call(lambda: run(x, bf16), max(3, 300 // b)) / b * 1e3
+        worst = float((run(episode, True) - run(episode, False)).abs().max())
+        line = " | ".join(" / ".join(f"{costs[bf16, b]:6.2f}" for b in (1, members, len(episode))) for bf16 in (False, True))
+        print(f"   {kind + '=' + name:<22} {line}   (bf16 - fp32: max |diff| {worst:.2e})")
+
+
 def pixel_batch(members: int | None = None) -> dict[str, torch.Tensor]:
     """A batch of 256 stacked 84x84 frames; (1, 256, ...) for our agent, (256, ...) otherwise."""
     g = torch.Generator().manual_seed(0)
@@ -226,10 +273,16 @@ def main() -> None:
     ap.add_argument("--skip-pixels", action="store_true")
     ap.add_argument("--drqv2", type=Path, default=None, help="a checkout of facebookresearch/drqv2: compare the update")
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--frame-priors", action="store_true", help="what rendering and the frame priors cost a frame")
+    ap.add_argument("--members", type=int, default=3, help="grouped runs, for --frame-priors")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     if args.drqv2 is not None:
         compare_with_reference(args.drqv2, args.rounds)
+        return
+    if args.frame_priors:
+        print(f"torch {torch.__version__}, {args.threads} thread(s), task {TASK}")
+        frame_prior_costs(args.members)
         return
     print(f"torch {torch.__version__}, {args.threads} thread(s), task {TASK}")
 
