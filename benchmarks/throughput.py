@@ -45,6 +45,7 @@ import torch
 from priorzoo.agent.drqv2 import AgentConfig, DrQV2Agent
 from priorzoo.config import make_config
 from priorzoo.envs import MetaWorldEnv
+from priorzoo.paths import SHIPPED_DIR
 from priorzoo.priors.base import OBS_KEYS
 from priorzoo.replay import stack_batches
 from priorzoo.rundir import episode_seed
@@ -186,7 +187,7 @@ def frame_prior_costs(members: int) -> None:
                ("value", "vip-indomain", "vip-indomain-cpu"))  # fmt: skip
     print(f"   network per frame (ms) at batch 1 / {members} (grouped runs) / {len(episode)} (an episode), fp32 | bf16")
     for kind, name, folder in shipped:
-        net, _ = load_checkpoint(Path(__file__).parents[1] / "priorzoo" / "shipped" / folder, kind, name)
+        net, _ = load_checkpoint(SHIPPED_DIR / folder, kind, name)
 
         def run(x: torch.Tensor, bf16: bool) -> torch.Tensor:
             args = (x,) if kind == "value" else (x, torch.zeros(len(x), dtype=torch.long))
