@@ -399,7 +399,7 @@ def test_shipped_checkpoints_load_and_cards_are_current(render_env, tmp_path, mo
         config = read_config(folder)
         assert config["train_command"].count("priorzoo distill") >= 2 and config["metrics"]
         if config["name"] == "idm":
-            assert isinstance(load_idm(folder)[0], InverseDynamics)
+            assert isinstance(load_idm(folder)[0], KeypointIDM if config["arch"].get("keypoints") else InverseDynamics)
             continue
         prior = build_prior(f"{config['kind']}={config['name']}@{folder}", task, seed=0)
         if config["kind"] == "value":

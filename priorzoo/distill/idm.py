@@ -212,7 +212,7 @@ def window_text(window: int) -> str:
     return f"the {window} frames o_{{t-{window // 2 - 1}}} .. o_{{t+{window // 2}}}"
 
 
-def load_idm(path: Path) -> tuple[InverseDynamics, dict]:
+def load_idm(path: Path) -> tuple[InverseDynamics | KeypointIDM, dict]:
     return load_prior_checkpoint(path, COMPONENT, "idm", network_of)
 
 
