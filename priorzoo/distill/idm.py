@@ -151,10 +151,14 @@ def idm_loss(model: InverseDynamics, windows: torch.Tensor, actions: torch.Tenso
 
 def label_actions(model: InverseDynamics | KeypointIDM, frames: np.ndarray) -> np.ndarray:
     """Pseudo-actions of one video: (T, 3, 84, 84) frames -> (T-1, 4)."""
-    windows = window_indices(len(frames) - 1, model.window)
     if isinstance(model, KeypointIDM):  # each frame located once, not once per window it is in
-        return predict(model.from_points, predict(model.locator, frames)[windows])
-    return predict(model, stack_windows(frames, windows))
+        return actions_from_points(model, predict(model.locator, frames))
+    return predict(model, stack_windows(frames, window_indices(len(frames) - 1, model.window)))
+
+
+def actions_from_points(model: KeypointIDM, points: np.ndarray) -> np.ndarray:
+    """Pseudo-actions of one video from its located keypoints: (T, K, 2) -> (T-1, 4)."""
+    return predict(model.from_points, points[window_indices(len(points) - 1, model.window)])
 
 
 def action_errors(predicted: np.ndarray, actions: np.ndarray, prefix: str = "") -> dict:
@@ -188,20 +192,24 @@ def evaluate_idm(model: InverseDynamics | KeypointIDM, train: Sequence[EpisodeRe
     `val_points`, also how far the located keypoints are from the true ones (RMS per coordinate)."""
     mean = np.concatenate([ep.actions for ep in train]).mean(0)
     metrics = {}
+    # every held-out episode labelled (and, for a KeypointIDM, located) once for all the passes below
+    located = [predict(model.locator, ep.frames) for ep in val] if val_points is not None else None
+    labels = ([actions_from_points(model, p) for p in located] if located is not None
+              else [label_actions(model, ep.frames) for ep in val])  # fmt: skip
     for source in (None, *SOURCES):
-        eps = [ep for ep in val if source in (None, ep.source)]
-        if not eps:
+        chosen = [i for i, ep in enumerate(val) if source in (None, ep.source)]
+        if not chosen:
             continue
         prefix = "val_" if source is None else f"val_{source}_"
-        pred = np.concatenate([label_actions(model, ep.frames) for ep in eps])
-        truth = np.concatenate([ep.actions for ep in eps])
+        pred = np.concatenate([labels[i] for i in chosen])
+        truth = np.concatenate([val[i].actions for i in chosen])
         metrics.update(action_errors(pred, truth, prefix))
         chance = ((truth - mean) ** 2).mean(0)
         metrics[f"{prefix}chance_mse"] = float(chance.mean())
         for d, c in zip(DIMS, chance):  # the issue's bar: at most 0.5 for x, y, z on random actions
             metrics[f"{prefix}mse_over_chance_{d}"] = metrics[f"{prefix}mse_{d}"] / c if c > 0 else float("nan")
-    if val_points is not None:
-        miss = np.concatenate([predict(model.locator, ep.frames) for ep in val]) - np.concatenate(val_points)
+    if located is not None:
+        miss = np.concatenate(located) - np.concatenate(val_points)
         metrics["val_keypoint_rms_px"] = float(np.sqrt(np.mean(miss**2)))
     return metrics
 
