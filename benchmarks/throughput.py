@@ -277,6 +277,8 @@ def main() -> None:
     ap.add_argument("--frame-priors", action="store_true", help="what rendering and the frame priors cost a frame")
     ap.add_argument("--members", type=int, default=3, help="grouped runs, for --frame-priors")
     args = ap.parse_args()
+    if args.members < 1:
+        ap.error(f"--members {args.members}: accepted: 1 or more")
     torch.set_num_threads(args.threads)
     if args.drqv2 is not None:
         compare_with_reference(args.drqv2, args.rounds)
