@@ -34,7 +34,7 @@ from priorzoo.priors.quality import POLICY_COLUMNS
 @dataclass(frozen=True, kw_only=True)
 class PolicySettings(PriorSettings):
     videos: Path
-    idm: Path = SHIPPED_IN_CHECKOUT / "idm-cpu"
+    idm: Path = SHIPPED_IN_CHECKOUT / "idm-keypoints-cpu"
     out: Path = SHIPPED_IN_CHECKOUT / "distilled-cpu"
     epochs: int = 300  # Table 1
     lr: float = 5e-4  # Table 1
