@@ -241,6 +241,25 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def weight_hashes(source: str | os.PathLike) -> dict[str, str]:
+    """file name -> sha256 of the weights a checkpoint source holds: the file itself, or a folder's
+    top-level safetensors and torch files (not its card, config or data). A run records them to
+    know that the prior it resumes with, or is reused for, has the weights it was trained with."""
+    source = Path(source)
+    files = [source] if source.is_file() else sorted(
+        p for p in source.iterdir() if p.is_file() and p.suffix in (".safetensors", *PICKLE_SUFFIXES))
+    return {f.name: sha256(f) for f in files}
+
+
+def weights_change(then: dict[str, str], now: dict[str, str]) -> str | None:
+    """How two `weight_hashes` differ, in a few words; None when they are the same."""
+    if then == now:
+        return None
+    name = next(n for n in sorted({*then, *now}) if then.get(n) != now.get(n))
+    then_hash, now_hash = then.get(name, "absent"), now.get(name, "absent")
+    return f"{name} sha256 {then_hash[:12]} then, {now_hash[:12]} now"
+
+
 def file_entries(folder: Path, names: list[str] | tuple[str, ...]) -> list[tuple[str, int, str]]:
     """(name, bytes, sha256) of each file, in order: exactly what an upload of them holds."""
     return [(f, (folder / f).stat().st_size, sha256(folder / f)) for f in names]

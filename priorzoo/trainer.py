@@ -338,7 +338,10 @@ class Trainer:
                 continue
             state = torch.load(path, weights_only=True, map_location="cpu")
             self.agent.load_state_dict(state["agent"], i)
-            m.priors.load_state_dict(state["priors"])
+            try:
+                m.priors.load_state_dict(state["priors"])
+            except UsageError as e:
+                raise UsageError(f"'{m.out}': {e}") from None
             m.replay.load_episodes(m.out / REPLAY, state["replay_episodes"])
             m.replay.rng.bit_generator.state = state["replay_rng"]
             self.agent.set_rng_state(state["torch_rng"], i)

@@ -298,6 +298,43 @@ def test_reuse_copies_the_same_configuration_from_another_bench(reference, tmp_p
     assert_cli_usage_error(res, "--reuse", "nowhere", "not a directory")
     assert not (tmp_path / "b3").exists()
 
+
+def test_a_run_trained_with_other_checkpoint_weights_is_neither_resumed_nor_reused(tmp_path):
+    """A checkpoint retrained in place behind a spec leaves the run's configuration (and run_id)
+    unchanged: run.json records its weights, a bench refuses to continue the run with others, and
+    --reuse does not copy it (nor a run that records none: trained before they were recorded)."""
+    from safetensors.torch import load_file, save_file
+
+    from priorzoo.bench.store import write_run_meta
+
+    ckpt = tmp_path / "vip"
+    shutil.copytree(ROOT / "priorzoo" / "shipped" / "vip-indomain-cpu", ckpt)
+    path = tmp_path / "ck.toml"
+    path.write_text(suite_toml("ck", variants={"FAC": ""}, defaults=("policy=discretized", f"value=vip-indomain@{ckpt}")))
+    run = expand(load_suite(str(path)), "cpu")[0]
+    source = run.directory(tmp_path / "a")
+    write_run_meta(run, source, {})
+    for name in ("eval.csv", "train.csv"):  # a finished run, as far as copying it goes
+        pd.DataFrame({"frame": [0, FRAMES]}).to_csv(source / name, index=False)
+    assert set(json.loads((source / "run.json").read_text())["weights"]) == {"value"}
+    assert reuse_finished([run], tmp_path / "b", [tmp_path / "a"], log=lambda _: None) == 1
+    weights = load_file(str(ckpt / "model.safetensors"))
+    first = sorted(weights)[0]
+    save_file({**weights, first: weights[first] * 2}, str(ckpt / "model.safetensors"))
+    logs: list[str] = []
+    assert reuse_finished([run], tmp_path / "c", [tmp_path / "a"], log=logs.append) == 0
+    assert "not reused: its value prior's checkpoint has changed since it was trained" in logs[0], logs
+    before = (source / "run.json").read_text()
+    with pytest.raises(UsageError) as e:
+        write_run_meta(run, source, {})
+    one_line_error(e, str(source), "value prior's checkpoint has changed", "model.safetensors sha256")
+    assert (source / "run.json").read_text() == before  # what it was trained with stays recorded
+    meta = json.loads(before)
+    del meta["weights"]
+    (source / "run.json").write_text(json.dumps(meta))
+    assert reuse_finished([run], tmp_path / "d", [tmp_path / "a"], log=logs.append) == 0
+    assert "does not record its checkpoints' weights" in logs[-1]
+
 def test_the_reproduction_script_names_real_suites_and_options():
     """Each bench of scripts/reproduce.sh parses and expands: a dry run of it lists its runs."""
     script = (ROOT / "scripts" / "reproduce.sh").read_text().splitlines()

@@ -3,9 +3,11 @@ what each prior says about each stored observation (priors run once per finished
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
-from conftest import run_cli
+from conftest import one_line_error, run_cli
 
 from priorzoo.config import make_config
 from priorzoo.envs import MetaWorldEnv
@@ -63,3 +65,31 @@ def test_a_run_with_the_defaults_stores_every_prior_output(tmp_path):
             value.goal = value.embed(goal[None])[0]
             np.testing.assert_allclose(ep["prior_value"], value({"frame": ep["frame"]}), atol=1e-4)
             assert np.ptp(ep["prior_value"]) > 0 and (ep["prior_value"] < 0).all()
+
+
+def test_a_prior_set_resumes_only_with_the_checkpoint_weights_it_started_with(tmp_path):
+    """A checkpoint retrained in place keeps every spec (and run_id) the same: the prior set's
+    state records the weights it loaded, and a resume with other weights is refused."""
+    from safetensors.torch import load_file, save_file
+
+    from priorzoo.checkpoint import sha256
+    from priorzoo.priors.registry import local_checkpoint
+    from priorzoo.priors.spec import parse_spec
+
+    ckpt = tmp_path / "vip"
+    shutil.copytree(SHIPPED_DIR / "vip-indomain-cpu", ckpt)
+    specs = resolve_specs([f"value=vip-indomain@{ckpt}", "policy=discretized-20:distilled"])
+    assert local_checkpoint(specs["policy"]) == SHIPPED_DIR / "distilled-cpu"  # the base's shipped default
+    for text in ("policy=expert", "value=none", "success=env", "value=vip-indomain@hf:org/name@v1"):
+        assert local_checkpoint(parse_spec(text)) is None  # nothing local (a Hub source: pinned by commit)
+    task = get_task(TASK)
+    state = PriorSet.build(specs, task, 0).state_dict()
+    assert state["weights"]["value"] == {"model.safetensors": sha256(ckpt / "model.safetensors")}
+    assert set(state["weights"]) == {"policy", "value"}
+    PriorSet.build(specs, task, 0).load_state_dict(state)  # the same weights: resumes
+    weights = load_file(str(ckpt / "model.safetensors"))
+    first = sorted(weights)[0]
+    save_file({**weights, first: weights[first] + 1}, str(ckpt / "model.safetensors"))
+    with pytest.raises(UsageError) as e:
+        PriorSet.build(specs, task, 0).load_state_dict(state)
+    one_line_error(e, "value prior's checkpoint has changed", "model.safetensors sha256", "new --out")

@@ -177,7 +177,7 @@ def test_prior_set_with_a_prior_off(task, states):
     assert out["prior_action"].shape == (8, 4)
     np.testing.assert_array_equal(out["prior_value"], np.zeros(8))  # value switched off -> zeros
     np.testing.assert_array_equal(out["prior_success"], obs["success"])
-    assert set(ps.state_dict()) == {"policy", "success"}
+    assert set(ps.state_dict()) == {"policy", "success", "weights"} and ps.weights == {}
 
 
 def test_prior_set_all_off(task, states):

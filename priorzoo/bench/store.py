@@ -20,8 +20,10 @@ from pathlib import Path
 import pandas as pd
 
 from priorzoo.bench.suite import RunSpec, run_directory
+from priorzoo.checkpoint import weights_change
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
+from priorzoo.priors.set import checkpoint_weights
 from priorzoo.rundir import CHECKPOINT, CONFIG, EVAL_CSV, TRAIN_CSV
 
 RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "return", "wall_time",
@@ -29,13 +31,34 @@ RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "
 
 
 def write_run_meta(run: RunSpec, directory: Path, sources: dict[str, str]) -> None:
-    """run.json: what the run is, the prior sources it resolved, and the code commit it runs on."""
+    """run.json: what the run is, the prior sources it resolved, the weights of its local prior
+    checkpoints, and the code commit it runs on. Refuses (UsageError) a run whose recorded weights
+    differ from what its priors would load now: it would continue with other priors."""
     from priorzoo.report.report import code_commit
 
+    weights = checkpoint_weights(run.config.specs)
+    change = weights_since(directory, weights)
+    if change:
+        raise UsageError(f"'{directory}': {change}; restore that checkpoint to resume the run, or start afresh "
+                         "in a new --out")  # fmt: skip
     directory.mkdir(parents=True, exist_ok=True)
     meta = {"suite": run.suite, "task": run.task, "variant": run.variant, "seed": run.seed,
-            "run_id": run.run_id, "sources": sources, "commit": code_commit()}  # fmt: skip
+            "run_id": run.run_id, "sources": sources, "weights": weights, "commit": code_commit()}  # fmt: skip
     atomic_write(directory / "run.json", json.dumps(meta, indent=2))
+
+
+def weights_since(directory: Path, weights: dict[str, dict[str, str]]) -> str | None:
+    """How the checkpoint weights a run directory's run.json records differ from `weights`; None
+    when they match, or when it has no run.json or records none (then nothing can be compared)."""
+    path = directory / "run.json"
+    recorded = json.loads(path.read_text()).get("weights") if path.is_file() else None
+    if recorded is None:
+        return None
+    for kind in sorted({*recorded, *weights}):
+        change = weights_change(recorded.get(kind, {}), weights.get(kind, {}))
+        if change:
+            return f"its {kind} prior's checkpoint has changed since it was trained ({change})"
+    return None
 
 
 def is_finished(run: RunSpec, directory: Path) -> bool:
@@ -68,6 +91,15 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
             continue
         if (target / CHECKPOINT).exists() or is_finished(run, target):
             continue  # it resumes, or is done, where it is
+        meta = json.loads((source / "run.json").read_text())
+        weights = checkpoint_weights(run.config.specs)  # the same spec may load other weights than then
+        if "weights" in meta:
+            change = weights_since(source, weights)
+        else:  # trained before runs recorded them
+            change = "it does not record its checkpoints' weights" if weights else None
+        if change:
+            log(f"{run.label}: finished in {source}, not reused: {change}")
+            continue
         evals = pd.read_csv(source / EVAL_CSV)
         if evals.empty or int(evals.frame.max()) < run.config.frames:
             continue
@@ -77,7 +109,6 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
         for name, rows in ((EVAL_CSV, evals), (TRAIN_CSV, pd.read_csv(source / TRAIN_CSV))):
             atomic_write(target / name, lambda tmp, rows=rows: rows[rows.frame <= end].to_csv(tmp, index=False))
         atomic_write(target / CONFIG, run.config.dumps())
-        meta = json.loads((source / "run.json").read_text())
         meta.update(suite=run.suite, variant=run.variant, copied_from=str(source))
         atomic_write(target / "run.json", json.dumps(meta, indent=2))
         log(f"{run.label}: finished in {source}, copied")

@@ -188,6 +188,19 @@ def source_of(spec: PriorSpec, provider: Provider) -> Path:
     return path
 
 
+def local_checkpoint(spec: PriorSpec) -> Path | None:
+    """The local checkpoint a spec loads (its own or its base's; a shipped default included);
+    None when it loads none, or one from the Hub (pinned by its commit instead)."""
+    while spec.name != "none":
+        provider = get_provider(spec)
+        if provider.checkpoint:
+            return None if (spec.source or "").startswith("hf:") else source_of(spec, provider)
+        if not provider.wraps:
+            return None
+        spec = base_spec(spec)
+    return None
+
+
 def resolve_source(source: str) -> Path:
     """A local checkpoint path (file or folder), checked to exist and be readable; or a Hub source
     `hf:ORG/NAME[@REV]`, downloaded (or found in the Hugging Face cache) by priorzoo.hub, which

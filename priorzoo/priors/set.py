@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from priorzoo.errors import UsageError
 from priorzoo.priors.base import KINDS, Obs, Prior
-from priorzoo.priors.registry import build_prior, needs_of, validate
+from priorzoo.priors.registry import build_prior, local_checkpoint, needs_of, validate
 from priorzoo.priors.spec import PriorSpec, parse_spec
 from priorzoo.tasks import Task
 
@@ -34,15 +34,23 @@ def resolve_specs(overrides: list[str] | tuple[str, ...] = (), defaults=None) ->
     return specs
 
 
+def checkpoint_weights(specs: dict[str, PriorSpec]) -> dict[str, dict[str, str]]:
+    """kind -> the weight hashes of the local checkpoint each prior loads (none: left out)."""
+    from priorzoo.checkpoint import weight_hashes  # it imports priors.base: not at module level
+
+    return {kind: weight_hashes(path) for kind, spec in specs.items() if (path := local_checkpoint(spec)) is not None}
+
+
 @dataclass
 class PriorSet:
     policy: Prior | None
     value: Prior | None
     success: Prior | None
+    weights: dict[str, dict[str, str]] = field(default_factory=dict)  # checkpoint_weights of its specs
 
     @classmethod
     def build(cls, specs: dict[str, PriorSpec], task: Task, seed: int) -> PriorSet:
-        return cls(*(build_prior(specs[k], task, seed) for k in KINDS))
+        return cls(*(build_prior(specs[k], task, seed) for k in KINDS), weights=checkpoint_weights(specs))
 
     @staticmethod
     def needs(specs: dict[str, PriorSpec]) -> frozenset[str]:
@@ -67,8 +75,18 @@ class PriorSet:
             prior.begin_episode(env, episode_seed)
 
     def state_dict(self) -> dict:
-        return {k: p.state_dict() for k, p in self.items()}
+        return {**{k: p.state_dict() for k, p in self.items()}, "weights": self.weights}
 
     def load_state_dict(self, state: dict) -> None:
+        """Refuses a state saved with other checkpoint weights (a checkpoint retrained or replaced
+        under a run): its outputs would not continue the run's. States saved before the weights
+        were recorded are not checked."""
+        from priorzoo.checkpoint import weights_change
+
+        for kind, then in state.get("weights", {}).items():
+            change = weights_change(then, self.weights.get(kind, {}))
+            if change:
+                raise UsageError(f"the {kind} prior's checkpoint has changed since the run started ({change}); "
+                                 "restore it to resume, or start afresh in a new --out")
         for k, p in self.items():
             p.load_state_dict(state[k])
