@@ -301,8 +301,8 @@ def test_reuse_copies_the_same_configuration_from_another_bench(reference, tmp_p
 
 def test_a_run_trained_with_other_checkpoint_weights_is_neither_resumed_nor_reused(tmp_path):
     """A checkpoint retrained in place behind a spec leaves the run's configuration (and run_id)
-    unchanged: run.json records its weights, a bench refuses to continue the run with others, and
-    --reuse does not copy it (nor a run that records none: trained before they were recorded)."""
+    unchanged: run.json records its weights, a bench refuses to continue the run with others (and
+    says so of a finished one), and --reuse does not copy it (nor a run that records none: trained before they were recorded)."""
     from safetensors.torch import load_file, save_file
 
     from priorzoo.bench.store import write_run_meta
@@ -314,8 +314,11 @@ def test_a_run_trained_with_other_checkpoint_weights_is_neither_resumed_nor_reus
     run = expand(load_suite(str(path)), "cpu")[0]
     source = run.directory(tmp_path / "a")
     write_run_meta(run, source, {})
-    for name in ("eval.csv", "train.csv"):  # a finished run, as far as copying it goes
-        pd.DataFrame({"frame": [0, FRAMES]}).to_csv(source / name, index=False)
+    (source / "config.json").write_text(run.config.dumps())  # a finished run, as far as a bench reads it
+    rows = {"frame": [0, FRAMES], "step": [0, FRAMES // 2], "episode": [0, 2], "success_rate": [0.0, 0.5],
+            "return": [0.0, 1.0], "wall_time": [0.0, 1.0]}  # fmt: skip
+    for name in ("eval.csv", "train.csv"):
+        pd.DataFrame(rows).to_csv(source / name, index=False)
     assert set(json.loads((source / "run.json").read_text())["weights"]) == {"value"}
     assert reuse_finished([run], tmp_path / "b", [tmp_path / "a"], log=lambda _: None) == 1
     weights = load_file(str(ckpt / "model.safetensors"))
@@ -324,6 +327,8 @@ def test_a_run_trained_with_other_checkpoint_weights_is_neither_resumed_nor_reus
     logs: list[str] = []
     assert reuse_finished([run], tmp_path / "c", [tmp_path / "a"], log=logs.append) == 0
     assert "not reused: its value prior's checkpoint has changed since it was trained" in logs[0], logs
+    assert execute([run], tmp_path / "a", workers=1, log=logs.append) == 0  # nothing to train, and it says why
+    assert any("finished, but its value prior's checkpoint has changed" in line for line in logs), logs
     before = (source / "run.json").read_text()
     with pytest.raises(UsageError) as e:
         write_run_meta(run, source, {})

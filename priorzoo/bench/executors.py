@@ -12,13 +12,14 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 from priorzoo.bench.monitor import POLL_S, BenchMonitor
-from priorzoo.bench.store import is_finished, write_results, write_run_meta
+from priorzoo.bench.store import is_finished, weights_since, write_results, write_run_meta
 from priorzoo.bench.suite import RunSpec
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError, unknown
 from priorzoo.interrupts import Sigint
 from priorzoo.locks import DirLock
 from priorzoo.machine import usable_cpus
+from priorzoo.priors.set import checkpoint_weights
 from priorzoo.rundir import CHECKPOINT
 from priorzoo.tracking.loggers import Tracking
 
@@ -167,7 +168,12 @@ def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "loca
     if executor not in EXECUTORS:
         raise unknown("executor", executor, EXECUTORS)
     root = writable_dir(Path(root), "bench directory").resolve()  # Ray workers need not share our cwd
-    todo = [r for r in runs if not is_finished(r, r.directory(root))]
+    finished = [is_finished(r, r.directory(root)) for r in runs]
+    todo = [r for r, done in zip(runs, finished) if not done]
+    for run in (r for r, done in zip(runs, finished) if done):
+        if change := weights_since(run.directory(root), checkpoint_weights(run.config.specs)):
+            log(f"{run.label}: finished, but {change}: its results stay as trained (move its directory away "
+                "to train it again)")  # fmt: skip
     groups = group_runs(todo, root, group)
     log(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {len(todo)} to run "
         f"({executor}, {workers} worker(s) x {threads_per_worker(workers)} thread(s)"
