@@ -202,9 +202,11 @@ class _Tally:
         self.todo, self.runs, self.root, self.monitor = todo, runs, root, monitor
         self.done, self.failed, self.start = 0, 0, time.time()
 
-    def group_done(self, group: list[RunSpec], result: Callable[[], list[str]]) -> None:
+    def group_done(self, group: list[RunSpec], result: Callable[[], list[str] | None]) -> None:
         try:
             lines, ok = result(), True
+            if lines is None:  # not started: the stop file came first (Ctrl-C); nothing to count
+                return
         except UsageError as e:  # e.g. another trainer holds a run's directory
             lines, ok = [f"{r.label}: FAILED ({e})" for r in group], False
         except Exception as e:  # a run's bug must not cost the others their results
