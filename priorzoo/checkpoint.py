@@ -251,13 +251,15 @@ def weight_hashes(source: str | os.PathLike) -> dict[str, str]:
     return {f.name: sha256(f) for f in files}
 
 
-def weights_change(then: dict[str, str], now: dict[str, str]) -> str | None:
-    """How two `weight_hashes` differ, in a few words; None when they are the same."""
-    if then == now:
-        return None
-    name = next(n for n in sorted({*then, *now}) if then.get(n) != now.get(n))
-    then_hash, now_hash = then.get(name, "absent"), now.get(name, "absent")
-    return f"{name} sha256 {then_hash[:12]} then, {now_hash[:12]} now"
+def checkpoints_change(then: dict[str, dict[str, str]], now: dict[str, dict[str, str]]) -> str | None:
+    """How two records kind -> `weight_hashes` differ, in a few words; None when they match."""
+    for kind in sorted({*then, *now}):
+        old, new = then.get(kind, {}), now.get(kind, {})
+        if old != new:
+            name = next(n for n in sorted({*old, *new}) if old.get(n) != new.get(n))
+            return (f"its {kind} prior's checkpoint has changed since it was trained ({name} sha256 "
+                    f"{old.get(name, 'absent')[:12]} then, {new.get(name, 'absent')[:12]} now)")  # fmt: skip
+    return None
 
 
 def file_entries(folder: Path, names: list[str] | tuple[str, ...]) -> list[tuple[str, int, str]]:

@@ -12,8 +12,9 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 from priorzoo.bench.monitor import POLL_S, BenchMonitor
-from priorzoo.bench.store import is_finished, weights_since, write_results, write_run_meta
+from priorzoo.bench.store import is_finished, recorded_weights, write_results, write_run_meta
 from priorzoo.bench.suite import RunSpec
+from priorzoo.checkpoint import checkpoints_change
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError, unknown
 from priorzoo.interrupts import Sigint
@@ -171,7 +172,8 @@ def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "loca
     finished = [is_finished(r, r.directory(root)) for r in runs]
     todo = [r for r, done in zip(runs, finished) if not done]
     for run in (r for r, done in zip(runs, finished) if done):
-        if change := weights_since(run.directory(root), checkpoint_weights(run.config.specs)):
+        recorded = recorded_weights(run.directory(root))
+        if recorded is not None and (change := checkpoints_change(recorded, checkpoint_weights(run.config.specs))):
             log(f"{run.label}: finished, but {change}: its results stay as trained (move its directory away "
                 "to train it again)")  # fmt: skip
     groups = group_runs(todo, root, group)

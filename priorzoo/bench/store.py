@@ -20,7 +20,7 @@ from pathlib import Path
 import pandas as pd
 
 from priorzoo.bench.suite import RunSpec, run_directory
-from priorzoo.checkpoint import weights_change
+from priorzoo.checkpoint import checkpoints_change
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
 from priorzoo.priors.set import checkpoint_weights
@@ -37,8 +37,8 @@ def write_run_meta(run: RunSpec, directory: Path, sources: dict[str, str]) -> No
     from priorzoo.report.report import code_commit
 
     weights = checkpoint_weights(run.config.specs)
-    change = weights_since(directory, weights)
-    if change:
+    recorded = recorded_weights(directory)
+    if recorded is not None and (change := checkpoints_change(recorded, weights)):
         raise UsageError(f"'{directory}': {change}; restore that checkpoint to resume the run, or start afresh "
                          "in a new --out")  # fmt: skip
     directory.mkdir(parents=True, exist_ok=True)
@@ -47,18 +47,11 @@ def write_run_meta(run: RunSpec, directory: Path, sources: dict[str, str]) -> No
     atomic_write(directory / "run.json", json.dumps(meta, indent=2))
 
 
-def weights_since(directory: Path, weights: dict[str, dict[str, str]]) -> str | None:
-    """How the checkpoint weights a run directory's run.json records differ from `weights`; None
-    when they match, or when it has no run.json or records none (then nothing can be compared)."""
+def recorded_weights(directory: Path) -> dict[str, dict[str, str]] | None:
+    """The checkpoint weights a run directory's run.json records; None without run.json or when
+    it records none (written before runs recorded them)."""
     path = directory / "run.json"
-    recorded = json.loads(path.read_text()).get("weights") if path.is_file() else None
-    if recorded is None:
-        return None
-    for kind in sorted({*recorded, *weights}):
-        change = weights_change(recorded.get(kind, {}), weights.get(kind, {}))
-        if change:
-            return f"its {kind} prior's checkpoint has changed since it was trained ({change})"
-    return None
+    return json.loads(path.read_text()).get("weights") if path.is_file() else None
 
 
 def is_finished(run: RunSpec, directory: Path) -> bool:
@@ -94,7 +87,7 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
         meta = json.loads((source / "run.json").read_text())
         weights = checkpoint_weights(run.config.specs)  # the same spec may load other weights than then
         if "weights" in meta:
-            change = weights_since(source, weights)
+            change = checkpoints_change(meta["weights"], weights)
         else:  # trained before runs recorded them
             change = "it does not record its checkpoints' weights" if weights else None
         if change:

@@ -81,12 +81,10 @@ class PriorSet:
         """Refuses a state saved with other checkpoint weights (a checkpoint retrained or replaced
         under a run): its outputs would not continue the run's. States saved before the weights
         were recorded are not checked."""
-        from priorzoo.checkpoint import weights_change
+        from priorzoo.checkpoint import checkpoints_change
 
-        for kind, then in state.get("weights", {}).items():
-            change = weights_change(then, self.weights.get(kind, {}))
-            if change:
-                raise UsageError(f"the {kind} prior's checkpoint has changed since the run started ({change}); "
-                                 "restore it to resume, or start afresh in a new --out")
+        recorded = state.get("weights")
+        if recorded is not None and (change := checkpoints_change(recorded, self.weights)):
+            raise UsageError(f"{change}; restore it to resume, or start afresh in a new --out")
         for k, p in self.items():
             p.load_state_dict(state[k])
