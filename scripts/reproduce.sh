@@ -5,6 +5,8 @@
 # from their last checkpoint, and a configuration two suites share is trained once (--reuse copies
 # it). Interrupt it at any time (Ctrl-C checkpoints) and run it again. It is long: tens of hours on
 # a 2-core machine (reports/throughput.md); on a cluster, see the README's `--executor ray`.
+# To commit what has finished so far while it runs: `.venv/bin/python scripts/stage_finished.py
+# reports/figN`, commit, then `priorzoo figures reports/figN --finished --out reports/figN/report`.
 #   WORKERS=2 bash scripts/reproduce.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -473,6 +473,18 @@ def test_report_shows_stills_linking_the_videos(suites, reference):
             assert link == (r.directory(reference) / "videos" / f"frame_{frame}.mp4").resolve()
 
 
+def test_a_render_keeps_only_the_stills_it_links(reference, tmp_path):
+    """A still of a run the report no longer shows (e.g. a run in progress, left out by a later
+    --finished render) does not stay behind in stills/ to be committed with the report."""
+    out = tmp_path / "report"
+    write_bench_report(reference, out=out)
+    stale = out / "stills" / "tiny-drawer-close-fac-seed9-frame0.png"
+    shutil.copy(next((out / "stills").glob("*.png")), stale)
+    readme = write_bench_report(reference, out=out).read_text()
+    linked = set(re.findall(r"\]\(stills/([^)]+\.png)\)", readme))
+    assert not stale.exists() and linked == {p.name for p in (out / "stills").iterdir()} and len(linked) == 6
+
+
 def test_tensorboard_shows_the_bench_runs_side_by_side(suites, reference):
     """`tensorboard --logdir OUT`: one event folder per run, named by its suite/task/variant/seed path."""
     from tensorboard.backend.event_processing import plugin_event_multiplexer

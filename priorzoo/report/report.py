@@ -277,19 +277,20 @@ def _variants_md(df: pd.DataFrame, variants: list[str]) -> str:
 def _videos_md(filmed: pd.DataFrame | None, out_dir: Path, suites: list[str], variants: list[str]) -> str | None:
     """A table per suite: task, variant, and stills of the first and last evaluation videos of the
     run in `filmed` (suite, task, variant, seed, directory), each linking to its MP4 (relative
-    to the report, so the links work where the bench directory is)."""
-    if filmed is None or filmed.empty:
-        return None
+    to the report, so the links work where the bench directory is). Stills an earlier render left
+    in stills/ that this one does not link (e.g. of runs now left out by --finished) are deleted."""
+    stills, shown = out_dir / "stills", set()
 
     def cell(r: dict, frame: int, video: Path) -> str:
         name = f"{_slug(r['suite'])}-{_slug(r['task'])}-{_slug(r['variant'])}-seed{r['seed']}-frame{frame}.png"
-        png = still(video, out_dir / "stills" / name).relative_to(out_dir).as_posix()
+        shown.add(name)
+        png = still(video, stills / name).relative_to(out_dir).as_posix()
         link = posixpath.join(*Path(os.path.relpath(video, out_dir)).parts)
         label = frames_label(frame)
         return f"[![{_escape(r['variant'])} at {label}]({png})]({link})<br>frame {label}"
 
     parts = []
-    for suite in suites:
+    for suite in suites if filmed is not None else ():
         sub = filmed[filmed["suite"] == suite]
         rows = []
         for task in _order(sub["task"]):
@@ -303,6 +304,8 @@ def _videos_md(filmed: pd.DataFrame | None, out_dir: Path, suites: list[str], va
         if rows:
             table = _md(pd.DataFrame(rows))
             parts.append(table if len(suites) == 1 else f"### {_escape(suite)}\n\n{table}")
+    for stale in (p for p in stills.glob("*.png") if p.name not in shown):
+        stale.unlink()
     return "\n\n".join(parts) or None
 
 

@@ -1,0 +1,51 @@
+"""Stage a reproduction's finished runs for a commit, while its bench may still be running:
+
+    .venv/bin/python scripts/stage_finished.py reports/fig2 [reports/fig5 ...]
+
+For each bench directory: results.csv is cut down to the runs that reached their frames (the
+bench writes every run's rows, those in progress too, whose directories are not committed), and
+`git add -f` stages it with each finished run's config.json, eval.csv, train.csv and run.json
+(never its replay, checkpoint or videos). Then commit, and render the report from the same runs:
+`priorzoo figures DIR --finished --out DIR/report`.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from priorzoo.bench.store import finished_rows
+from priorzoo.bench.suite import run_directory
+from priorzoo.errors import UsageError
+from priorzoo.files import atomic_write
+from priorzoo.rundir import CONFIG, EVAL_CSV, TRAIN_CSV
+
+RUN_FILES = (CONFIG, EVAL_CSV, TRAIN_CSV, "run.json")
+KEY = ["suite", "task", "variant", "seed", "run_id"]
+
+
+def stage(folder: Path) -> int:
+    """Rewrite folder/results.csv to its finished runs and stage them; returns how many runs."""
+    results = folder / "results.csv"
+    if not results.is_file():
+        raise UsageError(f"'{folder}' holds no results.csv (expected a bench directory, e.g. reports/fig2)")
+    done = finished_rows(pd.read_csv(results), folder)
+    atomic_write(results, lambda tmp: done.to_csv(tmp, index=False))
+    runs = done[KEY].drop_duplicates()
+    paths = [results] + [run_directory(folder, *key) / name for key in runs.itertuples(index=False)
+                         for name in RUN_FILES]  # fmt: skip
+    subprocess.run(["git", "add", "-f", "--", *map(str, paths)], check=True)
+    return len(runs)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2:
+        sys.exit(__doc__.strip().splitlines()[2].strip())
+    try:
+        for arg in sys.argv[1:]:
+            print(f"{arg}: {stage(Path(arg))} finished runs staged")
+    except UsageError as e:
+        sys.exit(f"error: {e}")
