@@ -16,6 +16,10 @@ KeypointIDM       the same a_t, read from where the arm is: a locator finds the 
                   (MetaWorldEnv.arm_keypoints); an MLP reads a_t from the bodies' displacements
                   over the window and where they are in its middle frame. Pooling to 2 x 2 keeps
                   no trace of a half-pixel move; these positions do (idm_ceiling.md).
+                  `test_shift` s > 0 locates each frame as the mean over it and its 4 copies
+                  moved s px left, right, up and down (the moves cancel in the mean): it
+                  averages out part of the locator's frame-to-frame jitter, which the
+                  displacements read.
 TaskConditioned   M(o | task): downsample one frame, flatten, concat the task one-hot,
                   MLP 4C + n_tasks -> 64 -> 64 -> out. The distilled policy (out 4) and the
                   success classifier (out 1, a logit) are this network.
@@ -161,12 +165,28 @@ class KeypointLocator(nn.Module):
         return target
 
 
+def shifted_views(frames: torch.Tensor, shift: int) -> list[torch.Tensor]:
+    """(B, C, H, W) frames -> the frames themselves and their content moved `shift` px right, left,
+    down and up (the border replicated): moves that cancel in a mean."""
+    h, w = frames.shape[-2:]
+    padded = nn.functional.pad(frames.float(), (shift,) * 4, mode="replicate")
+    moves = ((0, 0), (shift, 0), (-shift, 0), (0, shift), (0, -shift))  # (dx, dy)
+    return [padded[..., shift - dy : shift - dy + h, shift - dx : shift - dx + w] for dx, dy in moves]
+
+
 class KeypointIDM(nn.Module):
-    def __init__(self, channels: int, keypoints: int, window: int = 6) -> None:
+    def __init__(self, channels: int, keypoints: int, window: int = 6, test_shift: int = 0) -> None:
         super().__init__()
-        self.window, self.keypoints = check_window(window), keypoints
+        self.window, self.keypoints, self.test_shift = check_window(window), keypoints, test_shift
         self.locator = KeypointLocator(channels, keypoints)
         self.head = mlp_head((window - 1) * keypoints * 2 + keypoints * 2, ACTION_DIM)
+
+    def locate(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, 3, 84, 84) -> (B, K, 2): the locator's positions, averaged over `test_shift` views."""
+        if not self.test_shift:
+            return self.locator(frames)
+        views = shifted_views(frames, self.test_shift)  # their moves cancel: no need to move the positions back
+        return sum(self.locator(v) for v in views) / len(views)
 
     def from_points(self, points: torch.Tensor) -> torch.Tensor:
         """(B, window, K, 2) positions over each transition's window -> (B, 4) a_t in [-1, 1]."""
@@ -177,7 +197,7 @@ class KeypointIDM(nn.Module):
     def forward(self, windows: torch.Tensor) -> torch.Tensor:
         """(B, 3 * window, 84, 84), as InverseDynamics takes them -> (B, 4)."""
         b = windows.shape[0]
-        points = self.locator(windows.reshape(b * self.window, 3, *windows.shape[-2:]))
+        points = self.locate(windows.reshape(b * self.window, 3, *windows.shape[-2:]))
         return self.from_points(points.view(b, self.window, self.keypoints, 2))
 
 
@@ -211,7 +231,7 @@ def build_network(arch: dict) -> nn.Module:
     if network not in NETWORKS or not isinstance(channels, int):
         raise UsageError(f"arch {arch} names no known network ({', '.join(NETWORKS)}) with integer channels")
     if network == "idm" and arch.get("keypoints"):
-        return KeypointIDM(channels, int(arch["keypoints"]), int(arch["window"]))
+        return KeypointIDM(channels, int(arch["keypoints"]), int(arch["window"]), int(arch.get("test_shift", 0)))
     if network == "idm":
         return InverseDynamics(channels, int(arch.get("window", 2)))  # checkpoints before windows: 2
     if network == "vip":

@@ -35,7 +35,7 @@ from priorzoo.distill.success import SuccessSettings, choose_threshold, error_ra
 from priorzoo.distill.training import FitSettings, fit, predict
 from priorzoo.distill.videos import load_videos
 from priorzoo.errors import UsageError
-from priorzoo.nets import GoalEmbedding, InverseDynamics, KeypointIDM, build_network
+from priorzoo.nets import GoalEmbedding, InverseDynamics, KeypointIDM, build_network, shifted_views
 from priorzoo.paths import SHIPPED_DIR
 from priorzoo.priors import build_prior
 from priorzoo.tasks import get_task
@@ -96,6 +96,20 @@ def test_idm_checkpoint(tiny_idm):
     cmd = config["train_command"]
     assert cmd.startswith("priorzoo distill data ") and " && priorzoo distill idm " in cmd and "--epochs 1" in cmd
     assert sorted(p.name for p in tiny_idm.iterdir()) == ["README.md", "config.json", "model.safetensors"]
+
+
+def test_measure_only_keeps_the_weights_of_the_same_training(tiny_data, tiny_idm):
+    weights = (tiny_idm / "model.safetensors").read_bytes()
+    before = read_config(tiny_idm)
+    settings = IDMSettings(data=tiny_data, out=tiny_idm, work=tiny_idm.parent / "elsewhere", **TINY)
+    assert run_idm(settings, progress=False, measure_only=True) == tiny_idm
+    after = read_config(tiny_idm)
+    assert (tiny_idm / "model.safetensors").read_bytes() == weights
+    assert after["metrics"] == before["metrics"] and after["training"]["steps"] == before["training"]["steps"]
+    with pytest.raises(UsageError, match=r"trained otherwise \(epochs: 1 there, 2 here\)"):
+        run_idm(IDMSettings(data=tiny_data, out=tiny_idm, epochs=2, val_fraction=0.5), measure_only=True)
+    with pytest.raises(UsageError, match="--test-shift 1: accepted: 0, or .* with --keypoints"):
+        run_idm(IDMSettings(data=tiny_data, out=tiny_idm, test_shift=1, **TINY), measure_only=True)
 
 
 def test_policy_success_vip_load_through_the_registry(tiny_data, tiny_idm, tmp_path, render_env, monkeypatch):
@@ -268,7 +282,24 @@ def test_keypoint_idm_locates_the_dots_and_reads_their_motion(tmp_path):
     via_windows = predict(model, frames[window_indices(len(frames) - 1, 4)].reshape(-1, 12, 84, 84))
     np.testing.assert_allclose(label_actions(model, frames), via_windows, atol=1e-5)
     built = build_network({"network": "idm", "channels": 8, "window": 4, "keypoints": 2})
-    assert isinstance(built, KeypointIDM) and built.keypoints == 2
+    assert isinstance(built, KeypointIDM) and built.keypoints == 2 and built.test_shift == 0
+    # test-time shifts: labelling and the windows both locate over the 5 views; the dots stay found
+    model.test_shift = 1
+    shifted = evaluate_idm(model, train, val, val_points)
+    assert shifted["val_keypoint_rms_px"] < 0.5 and shifted["val_mse"] != metrics["val_mse"], (shifted, metrics)
+    via_windows = predict(model, frames[window_indices(len(frames) - 1, 4)].reshape(-1, 12, 84, 84))
+    np.testing.assert_allclose(label_actions(model, frames), via_windows, atol=1e-5)
+    assert build_network({"network": "idm", "channels": 8, "window": 4, "keypoints": 2, "test_shift": 1}).test_shift == 1
+
+
+def test_shifted_views_move_a_frame_along_each_axis():
+    frames = torch.zeros(1, 3, 84, 84, dtype=torch.uint8)
+    frames[0, :, 40, 30] = 255
+    moves = set()
+    for view in shifted_views(frames, 2):
+        row, col = divmod(int(view[0, 0].argmax()), 84)
+        moves.add((col - 30, row - 40))
+    assert moves == {(0, 0), (2, 0), (-2, 0), (0, 2), (0, -2)}
 
 
 def test_segment_batches_move_the_keypoints_with_the_shift():

@@ -100,6 +100,10 @@ def idm(
                                                        "paper's (o_t, o_{t+1}); even, >= 2", callback=_window)] = None,
     keypoints: Annotated[bool, typer.Option("--keypoints/--no-keypoints", help="learn where the arm's 17 bodies "
                                             "are in each frame (from the sim) and read a_t from their motion")] = False,
+    test_shift: Annotated[Optional[int], typer.Option(help="with --keypoints: locate each frame as the mean over "
+                                                           "it and its 4 copies moved this many px (0: once)")] = None,
+    measure_only: Annotated[bool, typer.Option("--measure-only", help="do not train: measure the network --out "
+                                               "holds from these same options (e.g. with another --test-shift)")] = False,
     stop_after: StopAfter = None, threads: Threads = 1,
 ) -> None:  # fmt: skip
     """Train the inverse dynamics model rho(o_t, o_{t+1}) -> a_t (Table 1: lr 1e-4, 50 epochs), or on a window."""
@@ -107,8 +111,8 @@ def idm(
     from priorzoo.distill.idm import IDMSettings, run_idm
 
     _start(options.pop("threads"))
-    stop = options.pop("stop_after")
-    _done(run_idm(_settings(IDMSettings, options), stop_after=stop))
+    stop, measure = options.pop("stop_after"), options.pop("measure_only")
+    _done(run_idm(_settings(IDMSettings, options), stop_after=stop, measure_only=measure))
 
 
 @app.command()

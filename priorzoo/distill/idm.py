@@ -25,6 +25,7 @@ next frame) but the labeller that `priorzoo distill policy --idm PATH` reads.
 from __future__ import annotations
 
 import hashlib
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,6 +63,7 @@ class IDMSettings(TrainSettings):
     lr: float = 1e-4  # Table 1
     window: int = 2  # frames around the transition; the paper's IDM reads 2 (o_t, o_{t+1})
     keypoints: bool = False  # the KeypointIDM, supervised by the arm's positions in each frame
+    test_shift: int = 0  # KeypointIDM: locate each frame over 5 views moved this many px (nets.py)
 
 
 def window_indices(steps: int, window: int) -> np.ndarray:
@@ -152,7 +154,7 @@ def idm_loss(model: InverseDynamics, windows: torch.Tensor, actions: torch.Tenso
 def label_actions(model: InverseDynamics | KeypointIDM, frames: np.ndarray) -> np.ndarray:
     """Pseudo-actions of one video: (T, 3, 84, 84) frames -> (T-1, 4)."""
     if isinstance(model, KeypointIDM):  # each frame located once, not once per window it is in
-        return actions_from_points(model, predict(model.locator, frames))
+        return actions_from_points(model, predict(model.locate, frames))
     return predict(model, stack_windows(frames, window_indices(len(frames) - 1, model.window)))
 
 
@@ -176,7 +178,7 @@ def train_idm_network(train: Sequence[EpisodeRecord], settings: IDMSettings, fin
     """`points`: the training episodes' arm keypoints, for `settings.keypoints`."""  # fmt: skip
     torch.manual_seed(settings.seed)
     if settings.keypoints:
-        model = KeypointIDM(settings.channels, points[0].shape[1], settings.window)
+        model = KeypointIDM(settings.channels, points[0].shape[1], settings.window, settings.test_shift)
         batches, loss = SegmentBatches(train, points, settings.shift, settings.window), keypoint_idm_loss
     else:
         model = InverseDynamics(settings.channels, settings.window)
@@ -193,7 +195,7 @@ def evaluate_idm(model: InverseDynamics | KeypointIDM, train: Sequence[EpisodeRe
     mean = np.concatenate([ep.actions for ep in train]).mean(0)
     metrics = {}
     # every held-out episode labelled (and, for a KeypointIDM, located) once for all the passes below
-    located = [predict(model.locator, ep.frames) for ep in val] if val_points is not None else None
+    located = [predict(model.locate, ep.frames) for ep in val] if val_points is not None else None
     labels = ([actions_from_points(model, p) for p in located] if located is not None
               else [label_actions(model, ep.frames) for ep in val])  # fmt: skip
     for source in (None, *SOURCES):
@@ -220,26 +222,67 @@ def window_text(window: int) -> str:
     return f"the {window} frames o_{{t-{window // 2 - 1}}} .. o_{{t+{window // 2}}}"
 
 
+def shift_text(test_shift: int) -> str:
+    if not test_shift:
+        return ""
+    return f"; each frame located as the mean over it and its 4 copies moved {test_shift} px (test-time shifts)"
+
+
 def load_idm(path: Path) -> tuple[InverseDynamics | KeypointIDM, dict]:
     return load_prior_checkpoint(path, COMPONENT, "idm", network_of)
 
 
-def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
-    """Train (or resume) the IDM, measure it, write its checkpoint folder; None if stopped early."""
+def shipped_training(settings: IDMSettings, manifest: dict) -> tuple[InverseDynamics | KeypointIDM, FitResult]:
+    """The network `settings.out` already holds, with the record of its training, when these very
+    settings (all but test_shift, out and work) trained it on these data; else UsageError."""
+    path = Path(settings.out) / "config.json"
+    if not path.is_file():
+        raise UsageError(f"--measure-only: '{settings.out}' holds no IDM checkpoint to measure")
+    config = json.loads(path.read_text())
+    record = config.get("training", {})
+    given = {k: v for k, v in settings.training_record().items() if k not in ("test_shift", "out", "work")}
+    differ = [f"{k}: {record.get(k)!r} there, {v!r} here" for k, v in given.items() if record.get(k) != v]
+    if not str(config.get("train_command", "")).startswith(manifest["command"]):
+        differ.append("its data were made by another command")
+    if differ:
+        raise UsageError(f"--measure-only: '{settings.out}' was trained otherwise ({'; '.join(differ)}); "
+                         "give its training options, or leave out --measure-only to train")  # fmt: skip
+    model, _ = load_idm(Path(settings.out))
+    if isinstance(model, KeypointIDM):
+        model.test_shift = settings.test_shift
+    steps = int(record["steps"])
+    return model, FitResult(steps=steps, total_steps=steps, epoch_losses=list(record["epoch_losses"]),
+                            wall_s=float(record["wall_s"]))  # fmt: skip
+
+
+def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool = True,
+            measure_only: bool = False) -> Path | None:  # fmt: skip
+    """Train (or resume) the IDM, measure it, write its checkpoint folder; None if stopped early.
+    `measure_only`: measure the network the checkpoint folder holds from these same settings
+    instead (e.g. to read it with another `test_shift`); its card records the same command."""
     settings.check_paths()
     check_window(settings.window)
+    if settings.test_shift < 0 or (settings.test_shift and not settings.keypoints):
+        raise UsageError(f"--test-shift {settings.test_shift}: accepted: 0, or a number of pixels > 0 with --keypoints")
     manifest = read_manifest(settings.data)
     episodes = load_episodes(settings.data, settings.sources)
     train, val = split_episodes(episodes, settings.val_fraction)
     points = {}
     if settings.keypoints:
-        points = {"train": replay_arm_keypoints(settings.data, train), "val": replay_arm_keypoints(settings.data, val)}
+        points = {"val": replay_arm_keypoints(settings.data, val)}
+        if not measure_only:
+            points["train"] = replay_arm_keypoints(settings.data, train)
     arch = {"network": "idm", "channels": settings.channels, "size": settings.size, "image_size": 84,
-            "window": settings.window, **({"keypoints": points["train"][0].shape[1]} if points else {})}  # fmt: skip
+            "window": settings.window,
+            **({"keypoints": points["val"][0].shape[1], "test_shift": settings.test_shift} if points else {})}  # fmt: skip
     actions = np.concatenate([ep.actions for ep in train])
-    fingerprint = {"arch": arch, "data": manifest["command"], "shift": settings.shift,
+    trained = {k: v for k, v in arch.items() if k != "test_shift"}  # read only after training: resumes either way
+    fingerprint = {"arch": trained, "data": manifest["command"], "shift": settings.shift,
                    "actions": hashlib.sha1(actions.tobytes()).hexdigest()}  # fmt: skip
-    model, result = train_idm_network(train, settings, fingerprint, stop_after, progress, points.get("train"))
+    if measure_only:
+        model, result = shipped_training(settings, manifest)
+    else:
+        model, result = train_idm_network(train, settings, fingerprint, stop_after, progress, points.get("train"))
     if not result.finished:
         return None
     metrics = {**evaluate_idm(model, train, val, points.get("val")), "train_loss": result.epoch_losses[-1]}
@@ -247,7 +290,7 @@ def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool
     held = sum(ep.steps for ep in val)
     network = (f"the motion of the arm's {arch['keypoints']} bodies, located in {window_text(settings.window)} "
                f"(priorzoo.nets.KeypointIDM, {settings.channels} planes; supervised by the sim's positions of the "
-               f"bodies, loss weight {KEYPOINT_WEIGHT:g}; batches of {SEGMENT}-frame segments)"
+               f"bodies, loss weight {KEYPOINT_WEIGHT:g}; batches of {SEGMENT}-frame segments{shift_text(settings.test_shift)})"
                if settings.keypoints else f"{window_text(settings.window)} (the paper's appendix A.3 "
                f"architecture at {settings.size} size: {settings.channels} planes)")  # fmt: skip
     description = (
