@@ -265,6 +265,8 @@ def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool
     if settings.test_shift < 0 or (settings.test_shift and not settings.keypoints):
         raise UsageError(f"--test-shift {settings.test_shift}: accepted: 0, or a number of pixels > 0 with --keypoints")
     manifest = read_manifest(settings.data)
+    # before the data are read and replayed: an --out that cannot be measured fails at once
+    shipped = shipped_training(settings, manifest) if measure_only else None
     episodes = load_episodes(settings.data, settings.sources)
     train, val = split_episodes(episodes, settings.val_fraction)
     points = {}
@@ -275,13 +277,13 @@ def run_idm(settings: IDMSettings, stop_after: int | None = None, progress: bool
     arch = {"network": "idm", "channels": settings.channels, "size": settings.size, "image_size": 84,
             "window": settings.window,
             **({"keypoints": points["val"][0].shape[1], "test_shift": settings.test_shift} if points else {})}  # fmt: skip
-    actions = np.concatenate([ep.actions for ep in train])
-    trained = {k: v for k, v in arch.items() if k != "test_shift"}  # read only after training: resumes either way
-    fingerprint = {"arch": trained, "data": manifest["command"], "shift": settings.shift,
-                   "actions": hashlib.sha1(actions.tobytes()).hexdigest()}  # fmt: skip
-    if measure_only:
-        model, result = shipped_training(settings, manifest)
+    if shipped is not None:
+        model, result = shipped
     else:
+        actions = np.concatenate([ep.actions for ep in train])
+        trained = {k: v for k, v in arch.items() if k != "test_shift"}  # read only after training: resumes either way
+        fingerprint = {"arch": trained, "data": manifest["command"], "shift": settings.shift,
+                       "actions": hashlib.sha1(actions.tobytes()).hexdigest()}  # fmt: skip
         model, result = train_idm_network(train, settings, fingerprint, stop_after, progress, points.get("train"))
     if not result.finished:
         return None
