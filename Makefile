@@ -1,5 +1,5 @@
 # The README's quick start: `make demo` and `make test` (each sets everything up first).
-.PHONY: setup demo test reproduce
+.PHONY: setup demo test lint reproduce
 
 setup:
 	bash scripts/setup.sh
@@ -9,6 +9,9 @@ demo: setup
 
 test: setup
 	MUJOCO_GL=egl .venv/bin/python -m pytest -q
+
+lint: setup
+	.venv/bin/python -m ruff check priorzoo tests benchmarks scripts
 
 reproduce: setup  # the paper's figures at CPU scale; long, resumable (scripts/reproduce.sh)
 	bash scripts/reproduce.sh

@@ -17,14 +17,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from priorzoo.bench.store import finished_rows
+from priorzoo.bench.store import RUN_DIR_KEY, finished_rows
 from priorzoo.bench.suite import run_directory
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
 from priorzoo.rundir import CONFIG, EVAL_CSV, TRAIN_CSV
 
 RUN_FILES = (CONFIG, EVAL_CSV, TRAIN_CSV, "run.json")
-KEY = ["suite", "task", "variant", "seed", "run_id"]
 
 
 def stage(folder: Path) -> int:
@@ -34,7 +33,7 @@ def stage(folder: Path) -> int:
         raise UsageError(f"'{folder}' holds no results.csv (expected a bench directory, e.g. reports/fig2)")
     done = finished_rows(pd.read_csv(results), folder)
     atomic_write(results, lambda tmp: done.to_csv(tmp, index=False))
-    runs = done[KEY].drop_duplicates()
+    runs = done[RUN_DIR_KEY].drop_duplicates()
     paths = [results] + [run_directory(folder, *key) / name for key in runs.itertuples(index=False)
                          for name in RUN_FILES]  # fmt: skip
     subprocess.run(["git", "add", "-f", "--", *map(str, paths)], check=True)

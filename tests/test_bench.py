@@ -814,3 +814,32 @@ def test_figures_of_finished_runs_leave_out_a_run_in_progress(reference, tmp_pat
     with pytest.raises(UsageError) as e:
         write_bench_report(bench, out=tmp_path / "none", finished=True)
     one_line_error(e, "has reached its frames", "--finished")
+
+
+def test_stage_finished_stages_the_finished_runs_and_cuts_the_table(reference, tmp_path):
+    repo = tmp_path / "repo"
+    bench = repo / "reports" / "bench"
+    shutil.copytree(reference, bench, ignore=shutil.ignore_patterns("tb"))
+    subprocess.run(["git", "init", "-q", str(repo)], check=True)
+    unfinished = next((bench / "runs").glob("**/config.json"))
+    cfg = json.loads(unfinished.read_text())
+    unfinished.write_text(json.dumps({**cfg, "frames": cfg["frames"] * 2}))
+    script = ROOT / "scripts" / "stage_finished.py"
+    res = subprocess.run([sys.executable, str(script), "reports/bench"], cwd=repo, env=subprocess_env(),
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "2 finished runs staged" in res.stdout, res.stdout
+    staged = subprocess.run(["git", "diff", "--cached", "--name-only"], cwd=repo, capture_output=True, text=True,
+                            check=True).stdout.split()  # fmt: skip
+    finished = sorted(str(c.parent.relative_to(repo)) for c in (bench / "runs").glob("**/config.json")
+                      if c != unfinished)  # fmt: skip
+    expected = ["reports/bench/results.csv"] + [f"{d}/{name}" for d in finished
+                                                 for name in ("config.json", "eval.csv", "run.json", "train.csv")]
+    assert sorted(staged) == sorted(expected)  # no replay, checkpoint or video; nothing of the run in progress
+    table = read_results(bench / "results.csv")
+    in_progress = json.loads((unfinished.parent / "run.json").read_text())["run_id"]
+    assert table.run_id.nunique() == 2 and in_progress not in set(table.run_id)
+    res = subprocess.run([sys.executable, str(script), "reports/nowhere"], cwd=repo, env=subprocess_env(),
+                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert res.returncode == 1 and res.stderr.strip().splitlines() == [
+        "error: 'reports/nowhere' holds no results.csv (expected a bench directory, e.g. reports/fig2)"]

@@ -28,6 +28,7 @@ from priorzoo.rundir import CHECKPOINT, CONFIG, EVAL_CSV, TRAIN_CSV
 
 RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "return", "wall_time",
                   "obs", "method", "policy", "value", "success", "run_id", "sources"]  # fmt: skip
+RUN_DIR_KEY = ["suite", "task", "variant", "seed", "run_id"]  # the columns that name one run directory
 
 
 def write_run_meta(run: RunSpec, directory: Path, sources: dict[str, str]) -> None:
@@ -127,7 +128,7 @@ def collect(out: Path, runs: list[RunSpec] | None = None) -> pd.DataFrame:
         ev = pd.read_csv(directory / EVAL_CSV)
         if ev.empty:
             continue
-        for key in ("suite", "task", "variant", "seed", "run_id"):
+        for key in RUN_DIR_KEY:
             ev[key] = meta[key]
         ev["obs"], ev["method"] = cfg["obs"], cfg["method"]
         for kind in ("policy", "value", "success"):
@@ -137,8 +138,7 @@ def collect(out: Path, runs: list[RunSpec] | None = None) -> pd.DataFrame:
     if not frames:
         return pd.DataFrame(columns=RESULT_COLUMNS)
     table = pd.concat(frames, ignore_index=True)
-    keys = ["suite", "task", "variant", "seed", "run_id", "frame"]
-    return table[RESULT_COLUMNS].sort_values(keys, kind="stable", ignore_index=True)
+    return table[RESULT_COLUMNS].sort_values(RUN_DIR_KEY + ["frame"], kind="stable", ignore_index=True)
 
 
 def write_results(out: Path, runs: list[RunSpec] | None = None) -> Path:
@@ -175,7 +175,7 @@ def finished_rows(table: pd.DataFrame, folder: Path) -> pd.DataFrame:
     """The rows of the runs that reached the frames their config.json asks for (a run still in
     progress would pull its variant's seed mean down at the frames it has not reached yet)."""
     keep = []
-    for key, rows in table.groupby(["suite", "task", "variant", "seed", "run_id"], sort=False):
+    for key, rows in table.groupby(RUN_DIR_KEY, sort=False):
         config = run_directory(folder, *key) / CONFIG
         if config.is_file() and rows.frame.max() >= json.loads(config.read_text())["frames"]:
             keep.append(rows)
