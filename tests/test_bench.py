@@ -286,6 +286,9 @@ def test_reuse_copies_the_same_configuration_from_another_bench(reference, tmp_p
     assert reuse_finished(later, tmp_path / "b1", [reference], log=lambda _: None) == len(later)
     assert all(is_finished(r, r.directory(tmp_path / "b1")) for r in later)
     assert {last_eval(r.directory(tmp_path / "b1")) for r in later} == {2 * EVAL_EVERY}
+    # the same configuration found first at fewer frames (this bench's copies) does not hide a longer one
+    assert reuse_finished(later, tmp_path / "b4", [out, reference], log=lambda _: None) == len(later)
+    assert {last_eval(r.directory(tmp_path / "b4")) for r in later} == {2 * EVAL_EVERY}
     # runs stopped short of the new frames are extended by the copy, unless a checkpoint resumes them
     (later[0].directory(out) / CHECKPOINT).write_bytes(b"")
     assert reuse_finished(later, out, [reference], log=lambda _: None) == len(later) - 1
@@ -700,16 +703,23 @@ def test_sigint_to_the_bench_process_alone_stops_its_worker(executor, suites, tm
     """`kill -INT PID` of the bench (a scheduler, a script) reaches no worker (a Ray worker is in
     no process group of ours at all): the bench tells them, and the training run checkpoints
     after its episode instead of running to its end. The bench is started as a shell starts a
-    background job, with SIGINT ignored: it still stops."""
+    background job, with SIGINT ignored: it still stops. It is pinned to one core, as a second
+    bench beside another is (`taskset`): with --workers 1 one run trains at a time, also on Ray
+    (which counts every core of the machine)."""
     if executor == "ray":
         pytest.importorskip("ray")
+
+    def background_job_on_one_core() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+
     out, frames = tmp_path / "bench", 6 * FRAMES  # 12 episodes: far from done when the signal comes
     args = ["bench", str(suites["tiny"]), "--out", str(out), "--workers", "1", "--scale", "cpu",
             "--frames", str(frames), "--video-every", "0", "--executor", executor]  # fmt: skip
     proc = subprocess.Popen([sys.executable, "-m", "priorzoo.cli", *args], cwd=ROOT,
                             env={**subprocess_env(), "RAY_USAGE_STATS_ENABLED": "0"},
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))  # fmt: skip
+                            preexec_fn=background_job_on_one_core)  # fmt: skip
     try:
         deadline = time.time() + 180
         while not any(last_eval(d) > 0 for d in run_dirs(out)):

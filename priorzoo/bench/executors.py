@@ -258,10 +258,13 @@ def _run_ray(groups, runs, root, workers, address, monitor, pins, loggers, sigin
         import ray
     except ImportError:
         raise UsageError("--executor ray needs the 'ray' extra: pip install 'priorzoo[ray]'") from None
+    threads = threads_per_worker(workers) if address is None else 1
+    local = {}
     if address is None:  # a local instance: Ray nices its workers, so any other load would starve the runs
         os.environ.setdefault("RAY_worker_niceness", "0")
-    ray.init(address=address, ignore_reinit_error=True, log_to_driver=False, runtime_env=ray_runtime_env())
-    threads = threads_per_worker(workers) if address is None else 1
+        # and counts every core of the machine, also those a `taskset` leaves out: --workers groups at once
+        local = {"num_cpus": workers * threads}
+    ray.init(address=address, ignore_reinit_error=True, log_to_driver=False, runtime_env=ray_runtime_env(), **local)
     remote = ray.remote(num_cpus=threads)(run_group)
     pending = {remote.remote(g, root, threads, pins, os.getcwd(), loggers): g for g in groups}
     tally = _Tally(sum(map(len, groups)), runs, root, monitor)

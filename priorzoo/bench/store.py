@@ -55,13 +55,16 @@ def recorded_weights(directory: Path) -> dict[str, dict[str, str]] | None:
     return json.loads(path.read_text()).get("weights") if path.is_file() else None
 
 
+def last_eval_frame(directory: Path) -> int:
+    """The frame of a run directory's last evaluation; -1 before its first."""
+    path = directory / EVAL_CSV
+    ev = pd.read_csv(path) if path.exists() else None
+    return int(ev.frame.max()) if ev is not None and len(ev) > 0 else -1
+
+
 def is_finished(run: RunSpec, directory: Path) -> bool:
     """Its last evaluation is at (or past) the requested frames."""
-    path = directory / EVAL_CSV
-    if not path.exists():
-        return False
-    ev = pd.read_csv(path)
-    return len(ev) > 0 and int(ev.frame.max()) >= run.config.frames
+    return last_eval_frame(directory) >= run.config.frames
 
 
 def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Callable[[str], None] = print) -> int:
@@ -71,32 +74,32 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
     asked for at 200k); returns how many. Rows past where a run of this bench's frames stops are
     left out (a source extended to 200k frames is the same run at 100k), its config.json is this
     run's, and its run.json says where it came from: the copy reads as if trained here, so a
-    configuration two suites share is computed once."""
-    found: dict[tuple[str, int, str], Path] = {}
+    configuration two suites share is computed once. Frames are not part of a configuration, so
+    one may be found at several lengths (fig2's 100k and 300k DrQ-v2): any that reaches this
+    bench's frames serves."""
+    found: dict[tuple[str, int, str], list[Path]] = {}
     for root in roots:
         for meta_path in sorted(Path(root).glob("**/run.json")):
             meta = json.loads(meta_path.read_text())
             if {"task", "seed", "run_id"} <= meta.keys():
-                found.setdefault((meta["task"], meta["seed"], meta["run_id"]), meta_path.parent)
+                found.setdefault((meta["task"], meta["seed"], meta["run_id"]), []).append(meta_path.parent)
     copied = 0
     for run in runs:
-        source, target = found.get((run.task, run.seed, run.run_id)), run.directory(out)
-        if source is None or source.resolve() == target.resolve():
-            continue
+        target = run.directory(out)
         if (target / CHECKPOINT).exists() or is_finished(run, target):
             continue  # it resumes, or is done, where it is
-        meta = json.loads((source / "run.json").read_text())
+        long_enough = [s for s in found.get((run.task, run.seed, run.run_id), [])
+                       if s.resolve() != target.resolve() and last_eval_frame(s) >= run.config.frames]  # fmt: skip
         weights = checkpoint_weights(run.config.specs)  # the same spec may load other weights than then
-        if "weights" in meta:
-            change = checkpoints_change(meta["weights"], weights)
-        else:  # trained before runs recorded them
-            change = "it does not record its checkpoints' weights" if weights else None
-        if change:
-            log(f"{run.label}: finished in {source}, not reused: {change}")
+        changes = {s: reuse_change(s, weights) for s in long_enough}
+        source = next((s for s, change in changes.items() if change is None), None)
+        if source is None:
+            if changes:
+                first, change = next(iter(changes.items()))
+                log(f"{run.label}: finished in {first}, not reused: {change}")
             continue
+        meta = json.loads((source / "run.json").read_text())
         evals = pd.read_csv(source / EVAL_CSV)
-        if evals.empty or int(evals.frame.max()) < run.config.frames:
-            continue
         # a run stops at its first evaluation at or past its frames (episodes need not end on them)
         end = int(evals.frame[evals.frame >= run.config.frames].min())
         target.mkdir(parents=True, exist_ok=True)
@@ -108,6 +111,15 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
         log(f"{run.label}: finished in {source}, copied")
         copied += 1
     return copied
+
+
+def reuse_change(source: Path, weights: dict[str, dict[str, str]]) -> str | None:
+    """Why a finished run at `source` may not stand in for a run whose checkpoints have `weights`;
+    None when it may."""
+    meta = json.loads((source / "run.json").read_text())
+    if "weights" in meta:
+        return checkpoints_change(meta["weights"], weights)
+    return "it does not record its checkpoints' weights" if weights else None  # trained before runs recorded them
 
 
 def collect(out: Path, runs: list[RunSpec] | None = None) -> pd.DataFrame:
