@@ -23,7 +23,15 @@ from conftest import ROOT, one_line_error, popen_cli, run_cli, subprocess_env
 
 from priorzoo.bench.executors import execute, ray_runtime_env, run_tracking
 from priorzoo.bench.monitor import BenchMonitor
-from priorzoo.bench.store import RESULT_COLUMNS, collect, is_finished, reuse_finished, write_bench_report, write_results
+from priorzoo.bench.store import (
+    RESULT_COLUMNS,
+    collect,
+    is_finished,
+    last_eval_frame,
+    reuse_finished,
+    write_bench_report,
+    write_results,
+)
 from priorzoo.bench.suite import SCALES, available_suites, expand, load_suite
 from priorzoo.errors import UsageError
 from priorzoo.methods import PRESETS
@@ -285,14 +293,14 @@ def test_reuse_copies_the_same_configuration_from_another_bench(reference, tmp_p
     later = expand(load_suite(str(path)), "cpu", frames=EVAL_EVERY + 1)
     assert reuse_finished(later, tmp_path / "b1", [reference], log=lambda _: None) == len(later)
     assert all(is_finished(r, r.directory(tmp_path / "b1")) for r in later)
-    assert {last_eval(r.directory(tmp_path / "b1")) for r in later} == {2 * EVAL_EVERY}
+    assert {last_eval_frame(r.directory(tmp_path / "b1")) for r in later} == {2 * EVAL_EVERY}
     # the same configuration found first at fewer frames (this bench's copies) does not hide a longer one
     assert reuse_finished(later, tmp_path / "b4", [out, reference], log=lambda _: None) == len(later)
-    assert {last_eval(r.directory(tmp_path / "b4")) for r in later} == {2 * EVAL_EVERY}
+    assert {last_eval_frame(r.directory(tmp_path / "b4")) for r in later} == {2 * EVAL_EVERY}
     # runs stopped short of the new frames are extended by the copy, unless a checkpoint resumes them
     (later[0].directory(out) / CHECKPOINT).write_bytes(b"")
     assert reuse_finished(later, out, [reference], log=lambda _: None) == len(later) - 1
-    assert [last_eval(r.directory(out)) for r in later] == [EVAL_EVERY] + [2 * EVAL_EVERY] * (len(later) - 1)
+    assert [last_eval_frame(r.directory(out)) for r in later] == [EVAL_EVERY] + [2 * EVAL_EVERY] * (len(later) - 1)
     res = run_cli("bench", str(path), "--out", str(tmp_path / "b2"), "--scale", "cpu", "--frames", str(EVAL_EVERY),
                   "--reuse", str(reference.parent), "--variants", "FAC", "--prior", "policy=discretized-50",
                   "--workers", "1", "--video-every", "0")  # fmt: skip
@@ -593,14 +601,6 @@ def run_dirs(out: Path) -> list[Path]:
     return [p.parent for p in (out / "runs").glob("**/run.json")]
 
 
-def last_eval(d: Path) -> int:
-    try:
-        ev = pd.read_csv(d / "eval.csv")
-    except (FileNotFoundError, pd.errors.EmptyDataError):
-        return -1
-    return int(ev.frame.max()) if len(ev) else -1
-
-
 def wait_unlocked(dirs: list[Path], timeout: float = 30) -> None:
     """Until no process holds a lock on these directories (SIGKILLed workers are gone)."""
     deadline = time.time() + timeout
@@ -637,7 +637,7 @@ def test_sigkilled_bench_resumes_to_the_same_results(suites, reference, tmp_path
                 assert list(read_results(out / "results.csv").columns) == RESULT_COLUMNS
             if refused is None and (out / ".lock").exists() and (out / ".lock").read_text().strip() == str(proc.pid):
                 refused = run_cli(*args, timeout=120)  # 4. a second bench on the same --out
-            frames = [last_eval(d) for d in run_dirs(out)]
+            frames = [last_eval_frame(d) for d in run_dirs(out)]
             if FRAMES in frames and any(0 < f < FRAMES for f in frames):
                 time.sleep(0.5)  # into the next episode, past the mid-way checkpoint
                 os.killpg(proc.pid, signal.SIGKILL)
@@ -653,7 +653,7 @@ def test_sigkilled_bench_resumes_to_the_same_results(suites, reference, tmp_path
     assert_cli_usage_error(refused, f"another bench (pid {proc.pid})", str(out))
     wait_unlocked(run_dirs(out))  # the killed workers' locks are gone with them
 
-    frames = [last_eval(d) for d in run_dirs(out)]
+    frames = [last_eval_frame(d) for d in run_dirs(out)]
     assert frames.count(FRAMES) < 3, f"every run had finished already: {frames}"
     kept = read_results(out / "results.csv")  # what the killed bench left: valid, and kept below
     assert len(kept) >= len(EVAL_FRAMES)
@@ -682,7 +682,7 @@ def test_ctrl_c_stops_the_bench_and_starts_no_queued_run(suites, tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
     try:
         deadline = time.time() + 180
-        while not any(0 < last_eval(d) < FRAMES for d in run_dirs(out)):
+        while not any(0 < last_eval_frame(d) < FRAMES for d in run_dirs(out)):
             assert proc.poll() is None and time.time() < deadline, proc.stderr.read()[-2000:] if proc.poll() else "too slow"
             time.sleep(0.05)
         os.killpg(proc.pid, signal.SIGINT)
@@ -722,7 +722,7 @@ def test_sigint_to_the_bench_process_alone_stops_its_worker(executor, suites, tm
                             preexec_fn=background_job_on_one_core)  # fmt: skip
     try:
         deadline = time.time() + 180
-        while not any(last_eval(d) > 0 for d in run_dirs(out)):
+        while not any(last_eval_frame(d) > 0 for d in run_dirs(out)):
             assert proc.poll() is None and time.time() < deadline, proc.stderr.read()[-2000:] if proc.poll() else "too slow"
             time.sleep(0.05)
         proc.send_signal(signal.SIGINT)
