@@ -204,6 +204,28 @@ def test_write_report_several_suites(tmp_path):
     assert set(zip(imp.suite, imp.x, imp.y)) == {("fig2", "A", "B"), ("fig2", "B", "A"), ("fig3", "A", "C"), ("fig3", "C", "A")}
 
 
+def test_every_prior_line_has_its_own_style(results):
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import to_hex
+
+    from priorzoo.report.figures import plot_curves, prior_line_styles
+
+    styles = prior_line_styles([f"p{i}" for i in range(30)])
+    assert len(set(styles.values())) == 30
+    # Fig. 5 draws one prior-alone line per policy prior: six here, more than either cycle's length
+    names = ["alone: expert"] + [f"alone: discretized-{k}" for k in (0, 20, 50, 80, 100)]
+    lines = pd.DataFrame([dict(task=t, name=n, success_rate=0.1 * i) for t in ("t1", "t2")
+                          for i, n in enumerate(names)])  # fmt: skip
+    fig = plot_curves(results, lines, seed=0)
+    legend = {t.get_text(): h for t, h in zip(fig.legends[0].get_texts(), fig.legends[0].legend_handles)}
+    drawn = [line for ax in fig.axes for line in ax.get_lines() if len(set(line.get_ydata())) == 1]
+    plt.close(fig)
+    assert len(drawn) == 2 * len(names)  # one horizontal line per (task, prior)
+    want = prior_line_styles(names)
+    assert len(set(want.values())) == len(names)
+    assert [to_hex(legend[n].get_color()) for n in names] == [want[n][0] for n in names]
+
+
 def test_load_results(tmp_path, results):
     with pytest.raises(UsageError, match="no results file") as e:
         load_results(tmp_path / "missing.csv")

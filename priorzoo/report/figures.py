@@ -24,9 +24,11 @@ from priorzoo.errors import UsageError  # noqa: E402
 from priorzoo.report.stats import _order, curve_summary, validate_results  # noqa: E402
 
 PRIOR_LINE_COLUMNS = ("task", "name", "success_rate")
-# dark, desaturated colours and distinct dash patterns: never confused with a variant's curve
-PRIOR_STYLES = [("#333333", (0, (5, 2.5))), ("#8c564b", (0, (2, 1.5))), ("#555555", (0, (6, 2, 1.5, 2))),
-                ("#7f7f7f", (0, (1, 1.2))), ("#5a3d8a", (0, (8, 3)))]  # fmt: skip
+# dark, desaturated colours and dash patterns: never confused with a variant's (solid) curve. 5
+# colours and 6 dashes, cycled together: coprime lengths give 30 distinct (colour, dash) pairs
+PRIOR_COLORS = ["#333333", "#8c564b", "#5a3d8a", "#7f7f7f", "#2f5f5f"]
+PRIOR_DASHES = [(0, (5, 2.5)), (0, (2, 1.5)), (0, (6, 2, 1.5, 2)), (0, (1, 1.2)), (0, (8, 3)),
+                (0, (3, 1.5, 1, 1.5, 1, 1.5))]  # fmt: skip
 
 
 def format_frames(x: float, _pos: object = None) -> str:
@@ -44,6 +46,12 @@ def variant_colors(variants: Sequence[str]) -> dict[str, tuple]:
     """One colour per variant, in order (tab10, tab20 beyond 10 variants)."""
     cmap = plt.get_cmap("tab10" if len(variants) <= 10 else "tab20")
     return {v: cmap(i % cmap.N) for i, v in enumerate(variants)}
+
+
+def prior_line_styles(names: Sequence[str]) -> dict[str, tuple[str, tuple]]:
+    """(colour, dash) per prior-alone line, in order; distinct for the first 30 names, so every
+    prior of a figure (Fig. 5 draws one per policy prior) has its own legend entry."""
+    return {n: (PRIOR_COLORS[i % len(PRIOR_COLORS)], PRIOR_DASHES[i % len(PRIOR_DASHES)]) for i, n in enumerate(names)}
 
 
 def validate_prior_lines(prior_lines: pd.DataFrame | None) -> pd.DataFrame | None:
@@ -86,7 +94,7 @@ def plot_curves(results: pd.DataFrame, prior_lines: pd.DataFrame | None = None, 
     variants = [v for v in variants if v in set(df["variant"])]
     colors = {**variant_colors(variants), **(colors or {})}
     prior_names = _order(pl["name"]) if pl is not None and len(pl) else []
-    prior_style = {n: PRIOR_STYLES[i % len(PRIOR_STYLES)] for i, n in enumerate(prior_names)}
+    prior_style = prior_line_styles(prior_names)
 
     nrows, nc = _grid(len(panels), ncols)
     fig, axes = plt.subplots(nrows, nc, figsize=(max(panel_size[0] * nc, 5.5), panel_size[1] * nrows + 0.9),
