@@ -272,6 +272,18 @@ def test_sweep_draws_variants_against_their_value(tmp_path, results):
     assert "## Sweep" in text and "](sweep.png)" in text and "| 0 of 2 " in text
     assert (tmp_path / "rep" / "sweep.png").is_file() and (tmp_path / "rep" / "sweep.pdf").is_file()
     assert "## Sweep" not in write_report(df, tmp_path / "plain", lines, n_boot=300).read_text()
+    # the legend sits below the axes, never over the points (the high noise levels end at 0.00)
+    import matplotlib.pyplot as plt
+
+    from priorzoo.report.sweep import plot_sweep
+
+    fig = plot_sweep(table, "noise (%)")
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    legend_top = fig.legends[0].get_window_extent(renderer).y1
+    axes_bottom = min(ax.get_window_extent(renderer).y0 for ax in fig.axes)
+    plt.close(fig)
+    assert legend_top <= axes_bottom
 
 
 def test_sweep_of_a_partial_suite_covers_the_tasks_all_variants_share(tmp_path, results):

@@ -70,7 +70,7 @@ def shared_tasks(results: pd.DataFrame, values: dict[str, float]) -> list[str]:
 def plot_sweep(table: pd.DataFrame, label: str) -> Figure:
     """Final success (with its CI) and the prior alone on the left axis, frames to 90% on the
     right, against the swept value."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), layout="constrained")
     x = table["value"].to_numpy(float)
     ax.fill_between(x, table["final_low"], table["final_high"], color="C0", alpha=0.2, linewidth=0)
     ax.plot(x, table["final"], "o-", color="C0", label="FAC: final success (95% CI)")
@@ -81,5 +81,7 @@ def plot_sweep(table: pd.DataFrame, label: str) -> Figure:
     right.set_ylabel("frames to 90% (thousands)")
     right.set_ylim(bottom=0)
     lines = ax.get_lines() + right.get_lines()
-    ax.legend(lines, [line.get_label() for line in lines], loc="lower left", fontsize=8)
+    # below the axes: inside, it covered the points at 0 success that the high noise levels end at
+    fig.legend(lines, [line.get_label() for line in lines], loc="outside lower center", ncol=2, frameon=False,
+               fontsize=8)
     return fig
