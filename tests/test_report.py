@@ -4,9 +4,11 @@ report directory with every file (fast: no training, no environments)."""
 
 from __future__ import annotations
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import pytest
+from matplotlib.colors import to_hex
 
 from priorzoo.errors import UsageError
 from priorzoo.report import (
@@ -24,7 +26,8 @@ from priorzoo.report import (
     stratified_bootstrap_ci,
     write_report,
 )
-from priorzoo.report.sweep import sweep_table
+from priorzoo.report.figures import plot_curves, prior_line_styles
+from priorzoo.report.sweep import plot_sweep, sweep_table
 
 FRAMES = [0, 10_000, 20_000, 30_000, 40_000, 50_000]
 # A: 1.0 from 20k on every seed; B: never above 0.5; C: 0.9 on every seed from 30k, never 1.0
@@ -205,11 +208,6 @@ def test_write_report_several_suites(tmp_path):
 
 
 def test_every_prior_line_has_its_own_style(results):
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import to_hex
-
-    from priorzoo.report.figures import plot_curves, prior_line_styles
-
     styles = prior_line_styles([f"p{i}" for i in range(30)])
     assert len(set(styles.values())) == 30
     # Fig. 5 draws one prior-alone line per policy prior: six here, more than either cycle's length
@@ -273,10 +271,6 @@ def test_sweep_draws_variants_against_their_value(tmp_path, results):
     assert (tmp_path / "rep" / "sweep.png").is_file() and (tmp_path / "rep" / "sweep.pdf").is_file()
     assert "## Sweep" not in write_report(df, tmp_path / "plain", lines, n_boot=300).read_text()
     # the legend sits below the axes, never over the points (the high noise levels end at 0.00)
-    import matplotlib.pyplot as plt
-
-    from priorzoo.report.sweep import plot_sweep
-
     fig = plot_sweep(table, "noise (%)")
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
