@@ -142,17 +142,16 @@ def test_fig5_needs_its_oracles(tmp_path, monkeypatch):
     for scale in SCALES:
         with pytest.raises(UsageError) as e:
             expand(suite, scale)
-        one_line_error(e, "reports/oracles/button-press-topdown", "not found")  # its first task
+        one_line_error(e, "reports/oracles/bin-picking", "not found")  # its first task
     for task in PAPER_TASKS:
         (tmp_path / "reports" / "oracles" / task).mkdir(parents=True)
     for scale in SCALES:
         runs = expand(suite, scale)
         sc = suite.scales[scale]
         oracle = [r for r in runs if r.variant == "oracle value"]
-        with_oracle = [t for t in sc.tasks if t != "bin-picking"]  # no FAC run solved it yet
-        assert len(runs) == (len(sc.tasks) * 6 + len(with_oracle)) * sc.seeds
+        assert len(runs) == len(sc.tasks) * 7 * sc.seeds
         assert {r.task: r.config.priors["value"] for r in oracle} == \
-            {t: f"value=oracle@reports/oracles/{t}" for t in with_oracle}  # fmt: skip
+            {t: f"value=oracle@reports/oracles/{t}" for t in sc.tasks}  # fmt: skip
         others = [r for r in runs if r.variant != "oracle value"]
         assert {r.config.priors["value"] for r in others} == {"value=goal-distance"}  # the suite's [defaults]
 
