@@ -167,6 +167,33 @@ def priors_eval(
             print(f"video: {path}  ({'solved' if solved else 'not solved'})")
 
 
+@priors_app.command("profile")
+def priors_profile(
+    spec: Annotated[str, typer.Argument(help="a value prior, value=SPEC")],
+    task: Annotated[str, typer.Option("--task", "-t", help="task name")],
+    episodes: Annotated[int, typer.Option(help="scripted-expert episodes", callback=POSITIVE)] = 20,
+    seed: Annotated[int, typer.Option(help=f"0 to {SEED_MAX}", callback=SEED)] = 0,
+    points: Annotated[int, typer.Option(help="fractions of the way from reset to success, 2 or more")] = 11,
+    out: Annotated[Optional[Path], typer.Option(help="CSV to write")] = None,
+) -> None:
+    """A value prior along the value meter's expert episodes: one row per episode, its value at
+    evenly spaced fractions of the way from reset (0) to the first success (1), and the mean."""
+    from priorzoo.checks import writable_file
+    from priorzoo.priors.quality import value_profile
+
+    if out is not None:
+        writable_file(out, "profile CSV")
+    table = value_profile(spec, task, episodes, seed, points)
+    if table.empty:
+        print(f"no expert episode of {episodes} succeeded at step 2 or later: nothing to profile")
+        return
+    print(table.to_markdown(index=False, floatfmt=["g", "g", *[".2f"] * (table.shape[1] - 2)]))
+    print("mean: " + "  ".join(f"{k} {v:.2f}" for k, v in table.drop(columns=["episode", "steps"]).mean().items()))
+    if out is not None:
+        table.to_csv(out, index=False)
+        print(f"written: {out}")
+
+
 @app.command()
 def bench(
     suite: Annotated[Optional[str], typer.Argument(help="suite name in priorzoo/suites or a .toml path")] = None,

@@ -98,6 +98,8 @@ BAD_INPUT = [
     (("priors", "show", "value=vip@{garbage}"), ("garbage.safetensors", "not a torch checkpoint")),
     (("priors", "show", "value=oracle@{tmp}"), ("not a run directory",)),
     (("priors", "show", "policy=distilled@{tmp}"), ("not a prior checkpoint folder",)),
+    (("priors", "profile", "policy=expert", "--task", "hammer"), ("'policy=expert' is a policy prior", "value=")),
+    (("priors", "profile", "value=goal-distance", "--task", "hammer", "--points", "1"), ("--points 1", ">= 2")),
     (("distill", "data", "--seed", "-1"), ("--seed -1", "0 to 4294967295")),
     (("distill", "data", "--noisy", "-2"), ("--noisy -2", ">= 0")),
     (("distill", "data", "--out", "{file}/data"), ("cannot write to data directory", "Not a directory")),

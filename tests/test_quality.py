@@ -10,7 +10,7 @@ import pytest
 from priorzoo.errors import UsageError
 from priorzoo.priors import ValuePrior, register_prior, registry
 from priorzoo.priors.base import SuccessPrior
-from priorzoo.priors.quality import COLUMNS, EnvCache, evaluate_prior, load_rows, markdown, quality_table
+from priorzoo.priors.quality import COLUMNS, EnvCache, evaluate_prior, load_rows, markdown, quality_table, value_profile
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")  # Meta-World's scripted policies warn
 
@@ -119,6 +119,25 @@ def test_progress_like_value_correlates_with_progress(envs, temporary_prior):
     rev = evaluate_prior("value=qtest_reverse", "drawer-close", episodes=3, envs=envs, progress=False)
     assert rev["value_spearman"] == pytest.approx(-row["value_spearman"])
     assert rev["value_goal_above_start"] == 0.0
+
+
+def test_value_profile_follows_the_value_meter_episodes(envs, temporary_prior):
+    """The profile walks the value meter's episodes: its first and last columns are the meter's
+    start and goal values, its rows its successful episodes; a reversed value mirrors it."""
+    temporary_prior("value", "qtest_progress", ProgressValue)
+    temporary_prior("value", "qtest_reverse", ReverseValue)
+    row = evaluate_prior("value=qtest_progress", "drawer-close", episodes=3, envs=envs, progress=False)
+    prof = value_profile("value=qtest_progress", "drawer-close", episodes=3, points=5, envs=envs, progress=False)
+    assert list(prof.columns) == ["episode", "steps", "0", "0.25", "0.5", "0.75", "1"]
+    assert len(prof) == row["value_episodes"] and (prof.steps >= 2).all()
+    assert prof["0"].mean() == pytest.approx(row["value_start"])
+    assert prof["1"].mean() == pytest.approx(row["value_goal"])
+    assert (prof["1"] > prof["0"]).mean() == row["value_goal_above_start"]
+    rev = value_profile("value=qtest_reverse", "drawer-close", episodes=3, points=5, envs=envs, progress=False)
+    assert np.allclose(rev.iloc[:, 2:], -prof.iloc[:, 2:]) and rev.episode.tolist() == prof.episode.tolist()
+    for spec, points in (("policy=expert", 11), ("value=goal-distance", 1), ("value=none", 11)):
+        with pytest.raises(UsageError):
+            value_profile(spec, "drawer-close", episodes=1, points=points, envs=envs, progress=False)
 
 
 def test_frame_reading_prior_gets_rendered_frames(render_env, temporary_prior):

@@ -30,6 +30,8 @@ success Compared with the environment's per-step ground truth on every observati
 
 `evaluate_prior(spec, task)` gives one flat row; `quality_table(specs, tasks)` a DataFrame, and with
 `csv=PATH` it resumes: rows already in the file (same spec, task, episodes, seed) are not redone.
+`value_profile(spec, task)` gives the value along each of the value meter's expert episodes, to
+see where a low value_spearman comes from.
 `film_policy(spec, task)` replays a policy prior's episode 0, rendered, for a video
 (`save_policy_videos` writes them).
 """
@@ -40,6 +42,7 @@ import re
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,6 +50,7 @@ import numpy as np
 import pandas as pd
 from scipy.stats import spearmanr
 
+from priorzoo.checks import check_range
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
 from priorzoo.priors.base import Prior
@@ -104,31 +108,43 @@ def evaluate_prior(
     evaluating several specs reuse one env per task (`quality_table` does); without it the
     function builds its own and closes it.
     """
-    spec = parse_spec(spec) if isinstance(spec, str) else spec
-    task = get_task(task) if isinstance(task, str) else task
-    validate(spec)
-    if spec.name == "none":
-        raise UsageError(f"'{spec}' is switched off: nothing to evaluate")
-    if episodes < 1:
-        raise UsageError(f"--episodes must be at least 1 (got {episodes})")
-    own = envs is None
-    envs = envs or EnvCache(seed)
-    try:
-        start = time.perf_counter()
-        frames = "frame" in needs_of(spec)
-        env = envs.get(task, render=frames)
-        prior = build_prior(spec, task, seed)
+    start = time.perf_counter()
+    with _measured(spec, task, episodes, seed, envs) as (spec, task, env, prior, frames):
         label = f"{spec} on {task.name}"
         meter = {"policy": _policy_metrics, "value": _value_metrics, "success": _success_metrics}[spec.kind]
         metrics = meter(prior, env, task, episodes, seed, frames, _Progress(label, progress))
-        row = {"kind": spec.kind, "spec": str(spec), "task": task.name, "episodes": episodes, "seed": seed,
-               **metrics, "wall_s": round(time.perf_counter() - start, 2)}  # fmt: skip
-        if progress:
-            print(f"[quality] {label}: {_summary(row)}  ({row['wall_s']:.1f} s)", file=sys.stderr, flush=True)
-        return row
-    finally:
-        if own:
-            envs.close()
+    row = {"kind": spec.kind, "spec": str(spec), "task": task.name, "episodes": episodes, "seed": seed,
+           **metrics, "wall_s": round(time.perf_counter() - start, 2)}  # fmt: skip
+    if progress:
+        print(f"[quality] {label}: {_summary(row)}  ({row['wall_s']:.1f} s)", file=sys.stderr, flush=True)
+    return row
+
+
+def value_profile(
+    spec: str | PriorSpec,
+    task: str | Task,
+    episodes: int = 20,
+    seed: int = 0,
+    points: int = 11,
+    *,
+    envs: EnvCache | None = None,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """Where along the way a value prior rises: the value meter's successful expert episodes (the
+    same episodes as `evaluate_prior`'s value_spearman), one row each, with the value at `points`
+    evenly spaced fractions of the way from reset (column "0") to the goal-reaching frame ("1"),
+    linearly interpolated between steps. Columns: episode, steps, then the fractions."""
+    spec = parse_spec(spec) if isinstance(spec, str) else spec
+    if spec.kind != "value":
+        raise UsageError(f"'{spec}' is a {spec.kind} prior; a profile is of a value prior (value=...)")
+    check_range("--points", points, 2)
+    with _measured(spec, task, episodes, seed, envs) as (spec, task, env, prior, frames):
+        traces = _expert_values(prior, env, task, episodes, seed, frames, _Progress(f"{spec} on {task.name}", progress))
+    fractions = np.linspace(0.0, 1.0, points)
+    rows = [{"episode": i, "steps": len(v) - 1,
+             **{f"{f:g}": float(x) for f, x in zip(fractions, np.interp(fractions, np.linspace(0, 1, len(v)), v))}}
+            for i, v in traces]  # fmt: skip
+    return pd.DataFrame(rows, columns=["episode", "steps", *(f"{f:g}" for f in fractions)])
 
 
 def quality_table(
@@ -334,6 +350,28 @@ def _expert(task: Task, seed: int) -> Prior:
     return build_prior("policy=expert", task, seed)
 
 
+@contextmanager
+def _measured(spec: str | PriorSpec, task: str | Task, episodes: int, seed: int, envs: EnvCache | None):
+    """(spec, task, env, prior, whether it reads frames) for a measurement, checked first; the env
+    comes from `envs`, or from a cache of its own that is closed afterwards."""
+    spec = parse_spec(spec) if isinstance(spec, str) else spec
+    task = get_task(task) if isinstance(task, str) else task
+    validate(spec)
+    if spec.name == "none":
+        raise UsageError(f"'{spec}' is switched off: nothing to evaluate")
+    if episodes < 1:
+        raise UsageError(f"--episodes must be at least 1 (got {episodes})")
+    own = envs is None
+    envs = envs or EnvCache(seed)
+    try:
+        frames = "frame" in needs_of(spec)
+        env = envs.get(task, render=frames)
+        yield spec, task, env, build_prior(spec, task, seed), frames
+    finally:
+        if own:
+            envs.close()
+
+
 # ---- the three meters --------------------------------------------------------------------
 def _policy_metrics(prior, env, task, episodes, seed, frames, progress) -> dict:
     expert = _expert(task, seed)
@@ -354,21 +392,26 @@ def _policy_metrics(prior, env, task, episodes, seed, frames, progress) -> dict:
             "steps": int(sum(len(x) for x in l2))}  # fmt: skip
 
 
-def _value_metrics(prior, env, task, episodes, seed, frames, progress) -> dict:
+def _expert_values(prior, env, task, episodes, seed, frames, progress) -> list[tuple[int, np.ndarray]]:
+    """(episode index, the value at each of its steps from reset to its first success included)
+    for each scripted-expert episode that succeeds at step 2 or later (a ranking needs 3 points)."""
     expert = _expert(task, seed)
-    rhos, above, start, goal = [], [], [], []
+    traces = []
     for i in range(episodes):
         ep = rollout(env, quality_seed(seed, i), lambda o: expert(o)[0], [prior, expert], frames)
         hit = ep.first_success()
-        if hit is not None and hit >= 2:  # a ranking needs 3 points
-            values = np.asarray(prior(ep.head(hit + 1)), np.float64).reshape(-1)
-            rhos.append(_spearman(values, np.arange(hit + 1) / hit))
-            above.append(values[-1] > values[0])
-            start.append(values[0])
-            goal.append(values[-1])
+        if hit is not None and hit >= 2:
+            traces.append((i, np.asarray(prior(ep.head(hit + 1)), np.float64).reshape(-1)))
         progress(i + 1, episodes)
-    return {"value_spearman": _mean(rhos), "value_goal_above_start": _mean(above),
-            "value_start": _mean(start), "value_goal": _mean(goal), "value_episodes": len(rhos)}  # fmt: skip
+    return traces
+
+
+def _value_metrics(prior, env, task, episodes, seed, frames, progress) -> dict:
+    values = [v for _, v in _expert_values(prior, env, task, episodes, seed, frames, progress)]
+    return {"value_spearman": _mean([_spearman(v, np.arange(len(v)) / (len(v) - 1)) for v in values]),
+            "value_goal_above_start": _mean([v[-1] > v[0] for v in values]),
+            "value_start": _mean([v[0] for v in values]), "value_goal": _mean([v[-1] for v in values]),
+            "value_episodes": len(values)}  # fmt: skip
 
 
 def _success_metrics(prior, env, task, episodes, seed, frames, progress) -> dict:
