@@ -141,10 +141,10 @@ def value_profile(
     with _measured(spec, task, episodes, seed, envs) as (spec, task, env, prior, frames):
         traces = _expert_values(prior, env, task, episodes, seed, frames, _Progress(f"{spec} on {task.name}", progress))
     fractions = np.linspace(0.0, 1.0, points)
-    rows = [{"episode": i, "steps": len(v) - 1,
-             **{f"{f:g}": float(x) for f, x in zip(fractions, np.interp(fractions, np.linspace(0, 1, len(v)), v))}}
+    labels = [f"{f:g}" for f in fractions]
+    rows = [{"episode": i, "steps": len(v) - 1, **dict(zip(labels, np.interp(fractions, np.linspace(0, 1, len(v)), v)))}
             for i, v in traces]  # fmt: skip
-    return pd.DataFrame(rows, columns=["episode", "steps", *(f"{f:g}" for f in fractions)])
+    return pd.DataFrame(rows, columns=["episode", "steps", *labels])
 
 
 def quality_table(
