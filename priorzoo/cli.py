@@ -10,6 +10,7 @@ import typer
 
 from priorzoo.checks import NON_NEGATIVE, POSITIVE, SEED, SEED_MAX
 from priorzoo.errors import UsageError
+from priorzoo.interrupts import Resumable, resumable
 
 app = typer.Typer(add_completion=False, pretty_exceptions_enable=False, no_args_is_help=True,
                   help="Foundation RL: prior zoo, FAC training and benchmarks on Meta-World.")  # fmt: skip
@@ -41,6 +42,7 @@ def tasks(all: Annotated[bool, typer.Option("--all", help="every Meta-World MT1 
 
 
 @app.command()
+@resumable
 def train(
     task: Annotated[str, typer.Option(help="task name, e.g. drawer-open (see `priorzoo tasks`)")] = "drawer-open",
     obs: Annotated[str, typer.Option(help="what the agent sees: state or pixels")] = "pixels",
@@ -139,6 +141,7 @@ def priors_show(spec: Annotated[str, typer.Argument(help="KIND=SPEC")]) -> None:
 
 
 @priors_app.command("eval")
+@resumable
 def priors_eval(
     spec: Annotated[list[str], typer.Argument(help="one or more KIND=SPEC")],
     task: Annotated[list[str], typer.Option("--task", "-t", help="task (repeatable); default: the paper's 8")] = None,
@@ -195,6 +198,7 @@ def priors_profile(
 
 
 @app.command()
+@resumable
 def bench(
     suite: Annotated[Optional[str], typer.Argument(help="suite name in priorzoo/suites or a .toml path")] = None,
     prior: PriorOpt = None,
@@ -282,9 +286,14 @@ app.command()(pull)
 app.command()(cards)
 
 
-def main() -> None:
+def main(application: typer.Typer = app) -> None:
+    """Run the CLI (`application`: another Typer app, for a command group run on its own)."""
     try:
-        code = app(standalone_mode=False)  # typer turns Ctrl-C into Abort and returns 130
+        code = application(standalone_mode=False)  # typer turns Ctrl-C into exit code 130
+    except Resumable:
+        print("interrupted; progress up to the last checkpoint is kept: re-run the same command to resume",
+              file=sys.stderr)  # fmt: skip
+        sys.exit(130)
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
@@ -296,8 +305,8 @@ def main() -> None:
         hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
         print(f"error: {message}{hint}", file=sys.stderr)
         sys.exit(getattr(e, "exit_code", 2))
-    if code == 130:
-        print("interrupted; progress up to the last checkpoint is kept", file=sys.stderr)
+    if code == 130:  # a command that keeps nothing of an interrupted call
+        print("interrupted", file=sys.stderr)
     sys.exit(code if isinstance(code, int) else 0)
 
 

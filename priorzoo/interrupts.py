@@ -1,9 +1,15 @@
-"""SIGINT as a request to stop cleanly: the first one asks, a second one quits at once."""
+"""SIGINT as a request to stop cleanly: the first one asks, a second one quits at once; and the
+mark of the CLI commands whose work an interrupt does not lose."""
 
 from __future__ import annotations
 
+import functools
 import signal
 import sys
+from typing import Callable, ParamSpec, TypeVar
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 class Sigint:
@@ -30,3 +36,22 @@ class Sigint:
         self.asked = True
         if self.note:
             print(f"\n{self.note}", file=sys.stderr)
+
+
+class Resumable(Exception):
+    """Ctrl-C stopped a command that checkpoints as it goes: re-running it resumes."""
+
+
+def resumable(command: Callable[P, R]) -> Callable[P, R]:
+    """Marks a CLI command whose work survives Ctrl-C (it checkpoints, or writes rows as they come),
+    so that its interrupt tells the user to re-run it, where a command that keeps nothing says only
+    that it was interrupted. The signature is kept for typer (functools.wraps)."""
+
+    @functools.wraps(command)
+    def run(*args: P.args, **kwargs: P.kwargs) -> R:
+        try:
+            return command(*args, **kwargs)
+        except KeyboardInterrupt as e:
+            raise Resumable from e
+
+    return run

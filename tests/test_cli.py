@@ -207,3 +207,24 @@ def test_click_usage_error_is_not_a_traceback(args):
     res = run_cli(*args)
     assert "Traceback" not in res.stderr, res.stderr[-1500:]
     assert res.returncode == 2, res.returncode
+
+
+@pytest.mark.parametrize("command, target, resumes", [
+    (("figures", "reports/fig2"), "priorzoo.bench.store.write_bench_report", False),
+    (("bench", "tiny"), "priorzoo.bench.run.run_bench", True),
+])  # fmt: skip
+def test_ctrl_c_says_whether_rerunning_resumes(command, target, resumes, monkeypatch, capsys):
+    """Ctrl-C exits with 130 and one line, no traceback; only a command that checkpoints as it goes
+    says that its progress is kept (a report render keeps nothing)."""
+    from priorzoo import cli
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(target, interrupted)
+    monkeypatch.setattr("sys.argv", ["priorzoo", *command])
+    with pytest.raises(SystemExit) as exit_:
+        cli.main()
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 130 and line.startswith("interrupted"), line
+    assert ("re-run the same command to resume" in line) == resumes, line

@@ -26,7 +26,7 @@ from priorzoo.report import (
     stratified_bootstrap_ci,
     write_report,
 )
-from priorzoo.report.figures import plot_curves, prior_line_styles
+from priorzoo.report.figures import alone_name, plot_curves, prior_line_styles
 from priorzoo.report.sweep import plot_sweep, sweep_table
 
 FRAMES = [0, 10_000, 20_000, 30_000, 40_000, 50_000]
@@ -222,6 +222,23 @@ def test_every_prior_line_has_its_own_style(results):
     want = prior_line_styles(names)
     assert len(set(want.values())) == len(names)
     assert [to_hex(legend[n].get_color()) for n in names] == [want[n][0] for n in names]
+
+
+def test_a_prior_line_takes_the_colour_of_the_variant_it_guides(results):
+    """Each prior-alone line is drawn in the colour of the first variant trained with that policy
+    prior (B and C share one: B's), so the legend pairs them; a prior no variant uses keeps its
+    own dark colour."""
+    results = results.assign(policy=results.variant.map({"A": "expert", "B": "discretized-50", "C": "discretized-50"}))
+    names = [alone_name(p) for p in ("discretized-50", "expert", "distilled")]
+    lines = pd.DataFrame([dict(task=t, name=n, success_rate=0.3) for t in ("t1", "t2") for n in names])
+    colors = {"A": "#123456", "B": "#654321", "C": "#abcdef"}
+    fig = plot_curves(results, lines, colors=colors, seed=0)
+    legend = {t.get_text(): h for t, h in zip(fig.legends[0].get_texts(), fig.legends[0].legend_handles)}
+    legend = {n: to_hex(legend[n].get_color()) for n in names}
+    drawn = {to_hex(line.get_color()) for ax in fig.axes for line in ax.get_lines() if len(set(line.get_ydata())) == 1}
+    plt.close(fig)
+    assert [legend[n] for n in names] == ["#654321", "#123456", prior_line_styles(names)[names[2]][0]]
+    assert drawn == {legend[n] for n in names}
 
 
 def test_load_results(tmp_path, results):

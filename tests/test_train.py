@@ -212,7 +212,7 @@ def test_ctrl_c_checkpoints_and_rerun_completes(uninterrupted, tmp_path):
     # checked last so that the checkpoint/resume behaviour above is verified either way:
     # an interrupted run must not look like a success to a calling script
     assert proc.returncode == 130, f"exit code {proc.returncode} after Ctrl-C; stderr: {stderr[-500:]}"
-    assert "interrupted" in stderr
+    assert "interrupted; progress up to the last checkpoint is kept: re-run the same command to resume" in stderr
 
 
 def test_tiny_pixel_run_bf16(tmp_path):

@@ -163,6 +163,7 @@ def prior_lines(out: Path, specs: tuple[str, ...] = (), tasks: list[str] | None 
     """Policy priors evaluated alone (the figures' horizontal lines), measured once per task and
     kept in OUT/prior_lines.csv; with no specs, whatever that file already holds."""
     from priorzoo.priors.quality import quality_table
+    from priorzoo.report.figures import alone_name
 
     csv = out / "prior_lines.csv"
     if specs:
@@ -171,7 +172,7 @@ def prior_lines(out: Path, specs: tuple[str, ...] = (), tasks: list[str] | None 
         return None
     q = pd.read_csv(csv)
     q = q[q.kind == "policy"]
-    return pd.DataFrame({"task": q.task, "name": "alone: " + q.spec.str.split("=", n=1).str[1],
+    return pd.DataFrame({"task": q.task, "name": q.spec.str.split("=", n=1).str[1].map(alone_name),
                          "success_rate": q.success_rate})  # fmt: skip
 
 

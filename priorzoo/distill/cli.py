@@ -12,13 +12,13 @@ Options left out take the pipeline's defaults (Table 1 of the paper where it giv
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
 from priorzoo.checks import NON_NEGATIVE, POSITIVE, SEED, bounded
+from priorzoo.interrupts import resumable
 from priorzoo.paths import SHIPPED_IN_CHECKOUT
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
@@ -73,6 +73,7 @@ def _done(path: Path | None) -> None:
 
 
 @app.command()
+@resumable
 def data(
     out: Annotated[Path, typer.Option(help="data directory (resumed if it exists)")] = Path("runs/distill/data"),
     tasks: Annotated[Optional[str], typer.Option(help="comma-separated tasks (default: the paper's 8)")] = None,
@@ -91,6 +92,7 @@ def data(
 
 
 @app.command()
+@resumable
 def idm(
     data: Data = Path("runs/distill/data"), out: Out = None, work: Work = None, sources: Sources = None,
     size: Size = None, epochs: Epochs = None, batch_size: BatchSize = None, lr: Lr = None,
@@ -116,6 +118,7 @@ def idm(
 
 
 @app.command()
+@resumable
 def policy(
     videos: Videos = Path("runs/distill/videos"),
     idm: Annotated[Optional[Path], typer.Option(help="IDM checkpoint folder")] = None, out: Out = None,
@@ -137,6 +140,7 @@ def policy(
 
 
 @app.command()
+@resumable
 def success(
     data: Data = Path("runs/distill/data"), out: Out = None, work: Work = None, sources: Sources = None,
     size: Size = None, epochs: Epochs = None, batch_size: BatchSize = None, lr: Lr = None,
@@ -158,6 +162,7 @@ def success(
 
 
 @app.command()
+@resumable
 def vip(
     videos: Videos = Path("runs/distill/videos"), out: Out = None, work: Work = None, size: Size = None,
     embed_dim: Annotated[Optional[int], typer.Option(help="embedding size", callback=POSITIVE)] = None,
@@ -190,10 +195,6 @@ def report(
 
 
 if __name__ == "__main__":
-    from priorzoo.errors import UsageError
+    from priorzoo.cli import main
 
-    try:
-        app()
-    except UsageError as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
+    main(app)

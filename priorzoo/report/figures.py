@@ -1,7 +1,8 @@
 """Success-rate curves in the style of the paper's Figs. 2, 3, 5, 6, 7: one panel per task, the
 seed-mean eval success rate over frames with a 95% bootstrap band, one colour per variant shared
-by every panel, and dashed horizontal lines for priors evaluated on their own. Matplotlib's Agg
-backend (no display needed)."""
+by every panel, and dashed horizontal lines for priors evaluated on their own (in the colour of
+the variant that trains with that prior, where one does). Matplotlib's Agg backend (no display
+needed)."""
 
 from __future__ import annotations
 
@@ -46,6 +47,23 @@ def variant_colors(variants: Sequence[str]) -> dict[str, tuple]:
     """One colour per variant, in order (tab10, tab20 beyond 10 variants)."""
     cmap = plt.get_cmap("tab10" if len(variants) <= 10 else "tab20")
     return {v: cmap(i % cmap.N) for i, v in enumerate(variants)}
+
+
+def alone_name(policy: str) -> str:
+    """The name of a policy prior's prior-alone line (`policy`: its spec without `policy=`)."""
+    return f"alone: {policy}"
+
+
+def prior_line_owners(results: pd.DataFrame, variants: Sequence[str]) -> dict[str, str]:
+    """Prior-alone line -> the first of `variants` that trains with that policy prior (the results'
+    `policy` column): the line takes that variant's colour, so each prior pairs with its curve."""
+    if "policy" not in results.columns:
+        return {}
+    policy = results.drop_duplicates("variant").set_index("variant")["policy"]
+    owners: dict[str, str] = {}
+    for v in variants:
+        owners.setdefault(alone_name(str(policy[v])), v)
+    return owners
 
 
 def prior_line_styles(names: Sequence[str]) -> dict[str, tuple[str, tuple]]:
@@ -94,7 +112,9 @@ def plot_curves(results: pd.DataFrame, prior_lines: pd.DataFrame | None = None, 
     variants = [v for v in variants if v in set(df["variant"])]
     colors = {**variant_colors(variants), **(colors or {})}
     prior_names = _order(pl["name"]) if pl is not None and len(pl) else []
-    prior_style = prior_line_styles(prior_names)
+    owners = prior_line_owners(df, variants)
+    prior_style = {n: (colors[owners[n]] if n in owners else color, dash)
+                   for n, (color, dash) in prior_line_styles(prior_names).items()}  # fmt: skip
 
     nrows, nc = _grid(len(panels), ncols)
     fig, axes = plt.subplots(nrows, nc, figsize=(max(panel_size[0] * nc, 5.5), panel_size[1] * nrows + 0.9),
@@ -191,4 +211,4 @@ def save_figure(fig: Figure, stem: Path | str, dpi: int = 150) -> tuple[Path, Pa
     return png, pdf
 
 
-__all__ = ["format_frames", "variant_colors", "validate_prior_lines", "plot_curves", "save_figure"]
+__all__ = ["alone_name", "format_frames", "variant_colors", "validate_prior_lines", "plot_curves", "save_figure"]

@@ -13,6 +13,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
+from priorzoo.report.figures import alone_name  # noqa: E402
 from priorzoo.report.stats import (  # noqa: E402
     _rng,
     final_scores,
@@ -52,7 +53,7 @@ def sweep_table(results: pd.DataFrame, prior_lines: pd.DataFrame | None, values:
         policy = results.loc[results.variant == variant, "policy"].iloc[0] if "policy" in results else None
         alone = np.nan
         if prior_lines is not None and policy is not None:
-            own = prior_lines[(prior_lines.name == f"alone: {policy}") & prior_lines.task.isin(list(tasks))]
+            own = prior_lines[(prior_lines.name == alone_name(policy)) & prior_lines.task.isin(list(tasks))]
             alone = float(own.success_rate.mean()) if len(own) else np.nan
         rows.append(dict(value=value, variant=variant, n_tasks=len(tasks), n_runs=sum(map(len, tasks.values())),
                          final=mean, final_low=low, final_high=high, frames_to_90=float(frames.mean()),
