@@ -196,6 +196,16 @@ def test_write_report_files(tmp_path, results):
         assert (out / name).read_text() == (tmp_path / "rep2" / name).read_text(), name
 
 
+def test_frame_lists_stay_readable_when_a_count_is_not_round(tmp_path):
+    # Meta-World evaluates some tasks at the end of an episode past the budget (100,100 frames)
+    df = known_results(variants=("A",))
+    df.loc[(df.task == "t1") & (df.frame == 50_000), "frame"] = 50_100
+    df.loc[(df.task == "t2") & (df.frame == 50_000) & (df.seed == 1), "frame"] = 50_100
+    text = write_report(df, tmp_path, n_boot=200).read_text()
+    assert "Evaluated up to: t1 50,100; t2 40k." in text
+    assert "t2 / A: seeds end at different frames (seed 1: 50,100; seed 2: 50k; seed 3: 50k)" in text
+
+
 def test_write_report_several_suites(tmp_path):
     df = pd.concat([known_results(("A", "B"), suite="fig2"), known_results(("A", "C"), tasks=("t1",), suite="fig3")])
     readme = write_report(df, tmp_path, n_boot=200)

@@ -214,7 +214,8 @@ def _threshold_md(ft: pd.DataFrame, variants: list[str], thresholds: Sequence[fl
     tab = _pivot(ft, variants, lambda r: frames_label(r["solved_at"]))
     parts.append(f"**Frames to solved** (seed-mean curve at {SOLVED:.0%}, never below {HOLD:.0%} after)\n\n{_md(tab)}")
     last = ft.groupby("task", sort=False)["last_frame"].max()
-    parts.append("Evaluated up to: " + ", ".join(f"{_escape(k)} {frames_label(v)}" for k, v in last.items()) + ".")
+    # "; " between entries: a frame count that is not round (100,100) has commas of its own
+    parts.append("Evaluated up to: " + "; ".join(f"{_escape(k)} {frames_label(v)}" for k, v in last.items()) + ".")
     return "\n\n".join(parts)
 
 
@@ -315,7 +316,7 @@ def _warnings(df: pd.DataFrame) -> list[str]:
     last = df.groupby(CURVE_KEY + ["seed"], sort=False)["frame"].max().reset_index()
     for key, g in last.groupby(CURVE_KEY, sort=False):
         if g["frame"].nunique() > 1:
-            ends = ", ".join(f"seed {s}: {frames_label(f)}" for s, f in zip(g["seed"], g["frame"]))
+            ends = "; ".join(f"seed {s}: {frames_label(f)}" for s, f in zip(g["seed"], g["frame"]))
             out.append(f"{' / '.join(map(_escape, key))}: seeds end at different frames ({ends}); the curve stops "
                        f"at the last frame all seeds reached; final success uses each run's last evaluation")  # fmt: skip
     seeds = df.groupby(CURVE_KEY, sort=False)["seed"].nunique()
