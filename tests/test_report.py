@@ -277,6 +277,30 @@ def test_collect_meta():
     assert meta["commit"].startswith("unknown") or len(meta["commit"].split("-")[0]) == 40
 
 
+def test_commit_is_dirty_for_code_changes_not_for_rewritten_results(tmp_path, monkeypatch):
+    import subprocess
+
+    import priorzoo.report.report as report
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    (tmp_path / "priorzoo").mkdir()
+    (tmp_path / "reports").mkdir()
+    (tmp_path / "priorzoo" / "agent.py").write_text("a = 1\n")
+    (tmp_path / "reports" / "results.csv").write_text("frame\n0\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    monkeypatch.setattr(report, "SOURCE_ROOT", tmp_path)
+    head = report.code_commit()
+    assert len(head) == 40 and "dirty" not in head
+    (tmp_path / "reports" / "results.csv").write_text("frame\n0\n10000\n")  # a bench appended a row
+    assert report.code_commit() == head
+    (tmp_path / "priorzoo" / "agent.py").write_text("a = 2\n")
+    assert report.code_commit() == head + "-dirty"
+
+
 def test_sweep_draws_variants_against_their_value(tmp_path, results):
     """A suite's [sweep]: final success, frames to 90% (budget when never reached) and the prior
     alone per swept variant, in the order of the values; a variant without runs is left out."""

@@ -109,11 +109,14 @@ def _cpu_model() -> str:
 
 
 def code_commit() -> str:
-    """git HEAD of this checkout, '-dirty' when tracked files differ from it."""
+    """git HEAD of this checkout, '-dirty' when tracked files outside reports/ differ from it.
+    reports/ holds the committed results, which every bench and render rewrites: they say
+    nothing about the code that ran."""
     head = _git("rev-parse", "HEAD")
     if head is None:
         return "unknown (not a git checkout)"
-    return head + ("-dirty" if _git("status", "--porcelain", "--untracked-files=no") else "")
+    changed = _git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)reports")
+    return head + ("-dirty" if changed else "")
 
 
 def collect_meta(command: str) -> dict:
