@@ -112,7 +112,7 @@ def parse_settings(items: list[str] | tuple[str, ...], method: str = "fac") -> d
         if not eq:
             raise UsageError(f"bad --set '{item}': expected KEY=VALUE, e.g. lr=3e-4")
         if key not in keys:
-            raise unknown(f"--set key of method '{method}'", key, keys)
+            raise unknown("--set key", key, keys, where=f"of method '{method}'")
         cast = float if types[key] == "float" else int
         try:
             out[key] = cast(text)

@@ -10,10 +10,12 @@ class UsageError(Exception):
     """Bad input from the user: carries a one-line message, never a traceback."""
 
 
-def unknown(what: str, value: str, accepted: Iterable[str]) -> UsageError:
-    """`unknown task 'drawer-opn' (did you mean 'drawer-open'?); accepted: ...`"""
+def unknown(what: str, value: str, accepted: Iterable[str], where: str = "") -> UsageError:
+    """`unknown task 'drawer-opn' (did you mean 'drawer-open'?); accepted: ...`; with `where`:
+    `unknown variant 'fac' of suite 'fig3' (did you mean 'FAC'?); accepted: ...`"""
     accepted = sorted(accepted)
-    close = difflib.get_close_matches(value, accepted, n=1)
-    hint = f" (did you mean '{close[0]}'?)" if close else ""
+    by_lower = {a.lower(): a for a in accepted}  # 'fac' finds 'FAC'
+    close = difflib.get_close_matches(value.lower(), list(by_lower), n=1)
+    hint = f" (did you mean '{by_lower[close[0]]}'?)" if close else ""
     shown = ", ".join(accepted) if len(accepted) <= 12 else ", ".join(accepted[:12]) + ", ..."
-    return UsageError(f"unknown {what} '{value}'{hint}; accepted: {shown}")
+    return UsageError(f"unknown {what} '{value}'{' ' + where if where else ''}{hint}; accepted: {shown}")

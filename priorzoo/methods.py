@@ -54,7 +54,7 @@ def preset_of(method: Method, preset: str | None, obs: str) -> dict[str, dict]:
         raise UsageError(f"method '{method.name}' has no presets (--preset {preset}); methods with presets: "
                          + ", ".join(sorted(m.name for m in METHODS.values() if m.presets)))  # fmt: skip
     if preset not in method.presets:
-        raise unknown(f"preset of method '{method.name}'", preset, method.presets)
+        raise unknown("preset", preset, method.presets, where=f"of method '{method.name}'")
     return method.presets[preset]
 
 

@@ -380,11 +380,11 @@ def test_suite_mistakes(tmp_path):
     """Mistakes in a suite file or the bench's options: one line each, no traceback."""
     cases = {
         "typo in train": (suite_toml(train="num_seed_frame = 250\n"), "did you mean 'num_seed_frames'"),
-        "frames in train": (suite_toml(train="frames = 250\n"), "train setting"),
+        "frames in train": (suite_toml(train="frames = 250\n"), "unknown train setting 'frames' in suite"),
         "variant twice": (suite_toml(variants={"FAC": "", "fac": 'priors = ["policy=none"]\n'}), "'FAC' and 'fac'"),
         "comma in a variant": (suite_toml(variants={"FAC, mine": ""}), "'FAC, mine' has a comma"),
         "bad toml": ("name = [", "not valid TOML"),
-        "unknown scale": (suite_toml().replace("[scales.paper", "[scales.gpu"), "'gpu'"),
+        "unknown scale": (suite_toml().replace("[scales.paper", "[scales.gpu"), "unknown scale 'gpu' in suite"),
         "bad key": (suite_toml(variants={"FAC": 'prior = ["policy=none"]\n'}), "malformed"),
         "bad method": (suite_toml(variants={"FAC": 'method = "drqv3"\n'}), "did you mean 'drqv2'"),
     }
@@ -397,7 +397,8 @@ def test_suite_mistakes(tmp_path):
     suite = load_suite("fig3")
     for kwargs, words in (({"overrides": ("policy=expert", "policy=none")}, "twice"),
                           ({"overrides": ("polcy=expert",)}, "did you mean 'policy'"),
-                          ({"frames": 0}, "--frames 0 is out of range"), ({"seeds": 0}, "--seeds")):  # fmt: skip
+                          ({"frames": 0}, "--frames 0 is out of range"), ({"seeds": 0}, "--seeds"),
+                          ({"variants": ("fac",)}, "unknown variant 'fac' of suite 'fig3' (did you mean 'FAC'?)")):  # fmt: skip
         with pytest.raises(UsageError) as e:
             expand(suite, "cpu", **kwargs)
         one_line_error(e, words)

@@ -166,11 +166,11 @@ def load_suite(name_or_path: str) -> Suite:
         raise UsageError(f"suite file '{path}' is malformed: {e}") from None
     for scale_name, scale in suite.scales.items():
         if scale_name not in SCALES:
-            raise unknown(f"scale in suite '{suite.name}'", scale_name, SCALES)
+            raise unknown("scale", scale_name, SCALES, where=f"in suite '{suite.name}'")
         for key in scale.train:  # a typo here would otherwise surface as a TypeError traceback
             if key not in TRAIN_SETTINGS:
-                raise unknown(f"train setting in suite '{suite.name}' (scales.{scale_name}.train)", key,
-                              TRAIN_SETTINGS)  # fmt: skip
+                raise unknown("train setting", key, TRAIN_SETTINGS,
+                              where=f"in suite '{suite.name}' (scales.{scale_name}.train)")  # fmt: skip
     for v in suite.variants:
         for task in v.tasks or ():
             get_task(task)  # an unknown name fails here with the known ones listed
@@ -178,10 +178,11 @@ def load_suite(name_or_path: str) -> Suite:
             raise UsageError(f"suite '{suite.name}', variant '{v.name}': frames_factor must be > 0, got {v.frames_factor}")
         for key in v.train:
             if key not in TRAIN_SETTINGS:
-                raise unknown(f"train setting in suite '{suite.name}' (variant '{v.name}')", key, TRAIN_SETTINGS)
+                raise unknown("train setting", key, TRAIN_SETTINGS, where=f"in suite '{suite.name}' (variant '{v.name}')")
     for name, value in (suite.sweep.values if suite.sweep else {}).items():
         if name not in [v.name for v in suite.variants]:
-            raise unknown(f"variant in suite '{suite.name}' ([sweep] values)", name, [v.name for v in suite.variants])
+            raise unknown("variant", name, [v.name for v in suite.variants],
+                          where=f"in suite '{suite.name}' ([sweep] values)")  # fmt: skip
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise UsageError(f"suite '{suite.name}', [sweep] value of '{name}' must be a number, got {value!r}")
     seen: dict[str, str] = {}  # variant slug -> name: each variant needs a directory of its own
@@ -200,11 +201,11 @@ def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tup
            variants: tuple[str, ...] | None = None, video_every: int | None = None) -> list[RunSpec]:  # fmt: skip
     """Every run of a suite at a scale (of the named `variants` only), with the user's overrides."""
     if scale not in suite.scales:
-        raise unknown(f"scale of suite '{suite.name}'", scale, suite.scales)
+        raise unknown("scale", scale, suite.scales, where=f"of suite '{suite.name}'")
     names = [v.name for v in suite.variants]
     for name in variants or ():
         if name not in names:
-            raise unknown(f"variant of suite '{suite.name}'", name, names)
+            raise unknown("variant", name, names, where=f"of suite '{suite.name}'")
     chosen_variants = [v for v in suite.variants if variants is None or v.name in variants]
     sc = suite.scales[scale]
     if seeds is not None:
