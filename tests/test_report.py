@@ -197,7 +197,7 @@ def test_write_report_files(tmp_path, results):
 
 
 def test_frame_lists_stay_readable_when_a_count_is_not_round(tmp_path):
-    # Meta-World evaluates some tasks at the end of an episode past the budget (100,100 frames)
+    # some runs evaluate last just past a round frame count (bin-picking: 100,100 frames)
     df = known_results(variants=("A",))
     df.loc[(df.task == "t1") & (df.frame == 50_000), "frame"] = 50_100
     df.loc[(df.task == "t2") & (df.frame == 50_000) & (df.seed == 1), "frame"] = 50_100
