@@ -49,7 +49,21 @@ def test_better_is_judged_by_its_probability_of_improvement_ci(tmp_path):
     assert measured.startswith("P(mixed > other) = 0.67 [") and "2 task(s), 6 vs 6 runs" in measured, measured
     # restricted to some tasks
     only_a = claims_table(tmp_path, (claim(Better("strong", "weak", tasks=("a",))),)).measured[0]
-    assert "1 task(s), 3 vs 3 runs" in only_a, only_a
+    assert "1 task(s), 3 vs 3 runs" in only_a and only_a.endswith("; a 1.00"), only_a
+
+
+def test_better_on_named_tasks_needs_each_of_them(tmp_path):
+    runs = {}
+    for seed in (1, 2, 3):
+        runs[("easy", "x", seed)] = [0.0, 1.0, 1.0]
+        runs[("easy", "y", seed)] = [0.0, 0.0, 0.0]
+        runs[("hard", "x", seed)] = runs[("hard", "y", seed)] = [0.0, 0.0, 0.0]  # neither learns: a tie
+    write_figure(tmp_path / "fig", runs)
+    claim = lambda *tasks: Claim("c", "fig", (Better("x", "y", "final", tasks),), "")  # noqa: E731
+    table = claims_table(tmp_path, (claim("hard", "easy"), claim("easy")))
+    # the mean, 0.75 [0.75, 0.75], lies above 0.5, but the claim is about both tasks
+    assert list(table.verdict) == ["partly", "reproduced"]
+    assert table.measured[0] == "P(x > y) = 0.75 [0.75, 0.75] on final (2 task(s), 6 vs 6 runs); easy 1.00, hard 0.50"
 
 
 def test_solves_counts_tasks_held_at_100_percent(tmp_path):

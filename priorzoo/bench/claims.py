@@ -9,7 +9,9 @@ it is as reproduced as its weakest check. Two kinds of check, both fixed before 
   of improvement P(x > y) over the tasks (per task, over all pairs of seeds; ties count half)
   with a stratified-bootstrap 95% CI. Reproduced when the CI lies above 0.5, partly when only
   the point estimate does, not reproduced otherwise. `score`: "auc", the run's mean success over
-  its evaluations (sample efficiency), or "final", its last evaluation's.
+  its evaluations (sample efficiency), or "final", its last evaluation's. `tasks` names the tasks
+  a claim is about: each one's P is shown, and the check is reproduced only if each is above 0.5
+  (a tie on one named task caps it at partly, whatever the mean).
 * `Solves(x, n)`: x solves at least n tasks, solved as in every report (the seed-mean success at
   100% at some evaluation and never below 90% after). Reproduced at n or more, partly at half
   of n or more, not reproduced below.
@@ -44,7 +46,13 @@ class Better:
 
     def check(self, table: pd.DataFrame, tasks: int | None = None) -> tuple[str, str]:
         """`tasks`: how many tasks the figure's suite runs (None: judge on what is there)."""
-        from priorzoo.report.stats import final_scores, mean_scores, probability_of_improvement_ci, scores_by_task
+        from priorzoo.report.stats import (
+            final_scores,
+            mean_scores,
+            probability_of_improvement,
+            probability_of_improvement_ci,
+            scores_by_task,
+        )
 
         if self.tasks is not None:
             table = table[table.task.isin(self.tasks)]
@@ -56,9 +64,15 @@ class Better:
         p, low, high = probability_of_improvement_ci(x, y, rng=0)
         runs = f"{len(common)} task(s), {sum(len(x[t]) for t in common)} vs {sum(len(y[t]) for t in common)} runs"
         verdict = "reproduced" if low > 0.5 else "partly" if p > 0.5 else "not reproduced"
+        measured = f"P({self.x} > {self.y}) = {p:.2f} [{low:.2f}, {high:.2f}] on {self.score} ({runs})"
+        if self.tasks is not None:  # a claim about named tasks holds on each: a tie cannot hide in the mean
+            per_task = {t: probability_of_improvement({t: x[t]}, {t: y[t]}) for t in sorted(common)}
+            measured += "; " + ", ".join(f"{t} {q:.2f}" for t, q in per_task.items())
+            if verdict == "reproduced" and min(per_task.values()) <= 0.5:
+                verdict = "partly"
         if tasks is not None and len(common) < (len(self.tasks) if self.tasks is not None else tasks):
             verdict = "in progress"
-        return verdict, f"P({self.x} > {self.y}) = {p:.2f} [{low:.2f}, {high:.2f}] on {self.score} ({runs})"
+        return verdict, measured
 
 
 @dataclass(frozen=True)
