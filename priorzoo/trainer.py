@@ -42,7 +42,18 @@ from priorzoo.tracking.video import write_mp4
 
 EVAL_FIELDS = ["frame", "step", "episode", "success_rate", "return", "wall_time"]
 TRAIN_FIELDS = ["frame", "episode", "success", "return", "reward", "critic_loss", "q", "prior_gap", "prior_acts",
-                "fps"]  # fmt: skip
+                "success_fp", "success_fn", "fps"]  # fmt: skip
+
+
+def success_errors(ep: dict[str, np.ndarray], has_prior: bool) -> dict[str, float]:
+    """Shares of the episode's rewarded steps (every step after the reset) on which the success
+    prior says success and the env does not (`success_fp`), and the reverse (`success_fn`); NaN
+    without a success prior. A learned classifier the agent exploits shows as a high
+    `success_fp` while `success` stays at 0."""
+    if not has_prior:
+        return {"success_fp": float("nan"), "success_fn": float("nan")}
+    env, prior = ep["success"][1:] > 0.5, ep["prior_success"][1:] > 0.5
+    return {"success_fp": round(float(np.mean(prior & ~env)), 4), "success_fn": round(float(np.mean(env & ~prior)), 4)}
 
 
 @dataclass
@@ -302,7 +313,7 @@ class Trainer:
         return {"frame": m.c.frame, "episode": m.c.episode, "success": float(ep["success"].max()),
                 "return": float(ep["env_reward"].sum()), "reward": round(reward, 4),
                 **{k: round(metrics.get(k, float("nan")), 5) for k in ("critic_loss", "q", "prior_gap", "prior_acts")},
-                "fps": round(fps, 1)}  # fmt: skip
+                **success_errors(ep, m.priors.success is not None), "fps": round(fps, 1)}  # fmt: skip
 
     # ---- run directory, checkpoint, resume ----------------------------------------------
     def check_config(self, m: Member) -> None:

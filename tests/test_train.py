@@ -20,7 +20,7 @@ from priorzoo.errors import UsageError
 from priorzoo.priors import build_prior
 from priorzoo.rundir import CHECKPOINT, episode_seed
 from priorzoo.tasks import get_task
-from priorzoo.trainer import EVAL_FIELDS, TRAIN_FIELDS, train
+from priorzoo.trainer import EVAL_FIELDS, TRAIN_FIELDS, success_errors, train
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -50,6 +50,8 @@ def test_tiny_run_writes_run_dir(tiny_run):
     losses = [float(r["critic_loss"]) for r in tr]
     assert all(math.isnan(x) for x in losses[:3])
     assert all(math.isfinite(x) for x in losses[3:])
+    # success=env: the success prior is the env's own success, never wrong
+    assert {(r["success_fp"], r["success_fn"]) for r in tr} == {("0.0", "0.0")}
 
     state = torch.load(out / CHECKPOINT, weights_only=True)
     assert {"agent", "priors", "replay_rng", "replay_episodes", "torch_rng", "counters"} <= set(state)
@@ -76,6 +78,13 @@ def test_tiny_run_writes_run_dir(tiny_run):
             assert float(row["reward"]) == pytest.approx(alpha * ep["prior_success"][1:].sum(), abs=1e-3)
             assert float(row["success"]) == ep["success"].max()
             assert float(row["return"]) == pytest.approx(float(ep["env_reward"].sum()), rel=1e-5)
+
+
+def test_success_errors_count_the_rewarded_steps_the_prior_gets_wrong():
+    ep = {"success": np.array([1, 0, 0, 0, 1, 1, 0, 0, 0], np.float32),  # step 0, the reset, is not rewarded
+          "prior_success": np.array([0, 1, 1, 0, 1, 0, 0, 0, 0], np.float32)}  # fmt: skip
+    assert success_errors(ep, has_prior=True) == {"success_fp": 2 / 8, "success_fn": 1 / 8}
+    assert all(math.isnan(v) for v in success_errors(ep, has_prior=False).values())
 
 
 def test_episode_seeds_are_independent():

@@ -1,0 +1,50 @@
+"""Each training episode's success-prior errors, recomputed from a run's saved replay episodes:
+for runs trained before train.csv logged `success_fp` / `success_fn` (the replay is not committed,
+so this runs where the runs were trained).
+
+    .venv/bin/python scripts/success_errors.py OUT.csv RUN_DIR [RUN_DIR ...]
+
+OUT.csv: one row per training episode of each run with a success prior: run (its directory),
+episode, frame (from train.csv), success (the env's), success_fp, success_fn.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from priorzoo.errors import UsageError
+from priorzoo.files import atomic_write
+from priorzoo.rundir import REPLAY, TRAIN_CSV
+from priorzoo.trainer import success_errors
+
+
+def run_errors(run: Path) -> pd.DataFrame:
+    episodes = sorted((run / REPLAY).glob("*.npz"))
+    train = pd.read_csv(run / TRAIN_CSV)
+    if not episodes or len(episodes) != len(train):
+        raise UsageError(f"{run}: {len(episodes)} replay episodes for {len(train)} rows of {TRAIN_CSV}")
+    rows = []
+    for path, row in zip(episodes, train.itertuples()):
+        with np.load(path) as ep:
+            rows.append({"run": str(run), "episode": row.episode, "frame": row.frame, "success": row.success,
+                         **success_errors({k: ep[k] for k in ("success", "prior_success")}, has_prior=True)})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def main(out: str, *runs: str) -> None:
+    table = pd.concat([run_errors(Path(r)) for r in runs], ignore_index=True)
+    atomic_write(Path(out), lambda tmp: table.to_csv(tmp, index=False))
+    print(f"{out}: {len(table)} episodes of {len(runs)} run(s)")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 3:
+        sys.exit(__doc__.strip().splitlines()[3].strip())
+    try:
+        main(*sys.argv[1:])
+    except UsageError as e:
+        sys.exit(f"error: {e}")
