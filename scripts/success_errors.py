@@ -4,21 +4,23 @@ so this runs where the runs were trained).
 
     .venv/bin/python scripts/success_errors.py OUT.csv RUN_DIR [RUN_DIR ...]
 
-OUT.csv: one row per training episode of each run with a success prior: run (its directory),
-episode, frame (from train.csv), success (the env's), success_fp, success_fn.
+OUT.csv: one row per training episode of each run: run (its directory), episode, frame (from
+train.csv), success (the env's), success_fp, success_fn (NaN for a run without a success prior).
 """
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from priorzoo.config import TrainConfig
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
-from priorzoo.rundir import REPLAY, TRAIN_CSV
+from priorzoo.rundir import CONFIG, REPLAY, TRAIN_CSV
 from priorzoo.trainer import success_errors
 
 
@@ -27,11 +29,13 @@ def run_errors(run: Path) -> pd.DataFrame:
     train = pd.read_csv(run / TRAIN_CSV)
     if not episodes or len(episodes) != len(train):
         raise UsageError(f"{run}: {len(episodes)} replay episodes for {len(train)} rows of {TRAIN_CSV}")
+    spec = TrainConfig.from_dict(json.loads((run / CONFIG).read_text())).specs.get("success")
+    has_prior = spec is not None and spec.name != "none"
     rows = []
     for path, row in zip(episodes, train.itertuples()):
         with np.load(path) as ep:
             rows.append({"run": str(run), "episode": row.episode, "frame": row.frame, "success": row.success,
-                         **success_errors({k: ep[k] for k in ("success", "prior_success")}, has_prior=True)})  # fmt: skip
+                         **success_errors({k: ep[k] for k in ("success", "prior_success")}, has_prior)})  # fmt: skip
     return pd.DataFrame(rows)
 
 
@@ -43,7 +47,7 @@ def main(out: str, *runs: str) -> None:
 
 if __name__ == "__main__":
     if len(sys.argv) < 3:
-        sys.exit(__doc__.strip().splitlines()[3].strip())
+        sys.exit("usage: scripts/success_errors.py OUT.csv RUN_DIR [RUN_DIR ...]")
     try:
         main(*sys.argv[1:])
     except UsageError as e:

@@ -7,13 +7,16 @@ import json
 import math
 import shutil
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
-from conftest import popen_cli, run_cli, tiny_config
+from conftest import ROOT, popen_cli, run_cli, subprocess_env, tiny_config
 
 from priorzoo.config import TrainConfig
 from priorzoo.errors import UsageError
@@ -85,6 +88,21 @@ def test_success_errors_count_the_rewarded_steps_the_prior_gets_wrong():
           "prior_success": np.array([0, 1, 1, 0, 1, 0, 0, 0, 0], np.float32)}  # fmt: skip
     assert success_errors(ep, has_prior=True) == {"success_fp": 2 / 8, "success_fn": 1 / 8}
     assert all(math.isnan(v) for v in success_errors(ep, has_prior=False).values())
+
+
+def test_success_errors_script_recomputes_what_train_csv_logged(tmp_path):
+    """scripts/success_errors.py (for runs trained before train.csv had the columns) gives, from
+    the replay, the trainer's own numbers."""
+    out = tmp_path / "run"
+    train(tiny_config(priors=("success=noisy-30-0",)), out, progress=False)
+    logged = pd.read_csv(out / "train.csv")
+    assert logged.success_fp.gt(0).any() and logged.success_fn.eq(0).all()  # 30% false positives, none negative
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "success_errors.py"), str(tmp_path / "e.csv"), str(out)],
+                         env=subprocess_env(), capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    again = pd.read_csv(tmp_path / "e.csv")
+    columns = ["episode", "frame", "success", "success_fp", "success_fn"]
+    pd.testing.assert_frame_equal(again[columns], logged[columns])
 
 
 def test_episode_seeds_are_independent():
