@@ -10,26 +10,27 @@ train.csv), success (the env's), success_fp, success_fn (NaN for a run without a
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from priorzoo.config import TrainConfig
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
-from priorzoo.rundir import CONFIG, REPLAY, TRAIN_CSV
+from priorzoo.replay import Replay
+from priorzoo.rundir import REPLAY, TRAIN_CSV, read_run
 from priorzoo.trainer import success_errors
 
 
 def run_errors(run: Path) -> pd.DataFrame:
-    episodes = sorted((run / REPLAY).glob("*.npz"))
+    cfg, _ = read_run(run)
     train = pd.read_csv(run / TRAIN_CSV)
-    if not episodes or len(episodes) != len(train):
-        raise UsageError(f"{run}: {len(episodes)} replay episodes for {len(train)} rows of {TRAIN_CSV}")
-    spec = TrainConfig.from_dict(json.loads((run / CONFIG).read_text())).specs.get("success")
+    episodes = [Replay.episode_path(run / REPLAY, i) for i in range(len(train))]  # row i: episode i
+    if missing := [e for e in episodes if not e.exists()]:
+        raise UsageError(f"{run}: {len(missing)} of the {len(train)} episodes in {TRAIN_CSV} have no replay file "
+                         f"(first: {missing[0].name})")  # fmt: skip
+    spec = cfg.specs.get("success")
     has_prior = spec is not None and spec.name != "none"
     rows = []
     for path, row in zip(episodes, train.itertuples()):
