@@ -208,7 +208,8 @@ def bench(
     frames: Annotated[Optional[int], typer.Option(help="frames per run", callback=POSITIVE)] = None,
     obs: Annotated[Optional[str], typer.Option(help="state or pixels (default: the scale's)")] = None,
     scale: Annotated[Optional[str], typer.Option(help="paper or cpu (default: paper with a GPU, else cpu)")] = None,
-    workers: Annotated[int, typer.Option(help="parallel runs", callback=POSITIVE)] = 2,
+    workers: Annotated[int, typer.Option(help="parallel workers (at most one per group of runs to train)",
+                                          callback=POSITIVE)] = 2,
     group: Annotated[Optional[int], typer.Option(metavar="N", callback=POSITIVE,
                                                  help="train up to N seeds of one configuration side by side in one "
                                                       "worker: the same results as alone, up to float rounding "

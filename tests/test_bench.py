@@ -34,6 +34,7 @@ from priorzoo.bench.store import (
 )
 from priorzoo.bench.suite import SCALES, available_suites, expand, load_suite
 from priorzoo.errors import UsageError
+from priorzoo.machine import usable_cpus
 from priorzoo.methods import PRESETS
 from priorzoo.rundir import CHECKPOINT
 from priorzoo.tasks import PAPER_TASKS
@@ -750,11 +751,12 @@ def test_two_trainers_on_one_run_dir(suites, tmp_path):
         while not ((d / ".lock").exists() and (d / ".lock").read_text().strip() == str(first.pid)):
             assert first.poll() is None and time.time() < deadline, first.communicate()[1][-2000:]
             time.sleep(0.1)
-        assert execute(runs, tmp_path, workers=1, log=log.append) == 1
+        assert execute(runs, tmp_path, workers=2, log=log.append) == 1
         assert first.poll() is None  # still training: the refusal was the lock's
     finally:
         first.kill()
         first.communicate(timeout=60)
+    assert f"1 worker(s) x {usable_cpus()} thread(s)" in log[0], log  # one run: one worker, every core
     failed = [m for m in log if "FAILED" in m]
     assert len(failed) == 1 and "\n" not in failed[0], log
     assert f"another training run (pid {first.pid}) is using '{d}'" in failed[0], failed[0]

@@ -177,6 +177,7 @@ def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "loca
             log(f"{run.label}: finished, but {change}: its results stay as trained (move its directory away "
                 "to train it again)")  # fmt: skip
     groups = group_runs(todo, root, group)
+    workers = min(workers, max(1, len(groups)))  # a worker with nothing to run would hold its cores idle
     log(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {len(todo)} to run "
         f"({executor}, {workers} worker(s) x {threads_per_worker(workers)} thread(s)"
         + (f", {len(groups)} group(s) of up to {group} seeds" if group > 1 else "") + ")")  # fmt: skip
