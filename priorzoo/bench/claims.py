@@ -133,6 +133,11 @@ CLAIMS = (
           (Better("oracle value", "discretized-50"),), f"{CPU}; against the privileged goal-distance value"),
     Claim("FAC works with a success classifier's error rates (1.7% false positives, 9.9% false negatives)", "fig6",
           (Solves("classifier error rates (1.7% FP + 9.9% FN)", 6),), f"{CPU}; value: privileged goal-distance"),
+    Claim("FAC works with a distilled success classifier: a limited drop from the ground truth, far above no "
+          "success prior", "fig6",
+          (Solves("shipped classifier", 6), Better("shipped classifier", "no success prior", "final")),
+          f"{CPU}; the shipped classifier (one 84x84 frame, 54.5k labelled frames; paper: 50k images); value: "
+          "privileged goal-distance"),
 )  # fmt: skip
 
 
