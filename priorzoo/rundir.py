@@ -41,8 +41,8 @@ def read_run(run_dir: Path):
     from priorzoo.config import TrainConfig
 
     cfg_path, ckpt_path = Path(run_dir) / CONFIG, Path(run_dir) / CHECKPOINT
-    if not cfg_path.is_file() or not ckpt_path.is_file():
-        raise UsageError(f"'{run_dir}' is not a run directory of `priorzoo train` (no {CONFIG}/{CHECKPOINT})")
+    if missing := [p.name for p in (cfg_path, ckpt_path) if not p.is_file()]:
+        raise UsageError(f"'{run_dir}' is not a run directory of `priorzoo train` (no {' and no '.join(missing)})")
     try:
         cfg = TrainConfig.from_dict(json.loads(cfg_path.read_text()))
     except (ValueError, TypeError, KeyError, UsageError) as e:

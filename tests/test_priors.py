@@ -4,6 +4,7 @@ the scripted expert, the oracle value and the PriorSet."""
 from __future__ import annotations
 
 import copy
+import shutil
 
 import numpy as np
 import pytest
@@ -213,8 +214,13 @@ def test_oracle_value_wrong_task_or_dir(tiny_run, tmp_path):
     _, _, run = tiny_run
     with pytest.raises(UsageError, match="drawer-close"):
         build_prior(f"value=oracle@{run}", get_task("drawer-open"), 0)
-    with pytest.raises(UsageError, match="not a run directory"):
+    with pytest.raises(UsageError, match="not a run directory .*no config.json and no checkpoint.pt"):
         build_prior(f"value=oracle@{tmp_path}", get_task("drawer-close"), 0)
+    finished = tmp_path / "committed"  # a run as the reports keep it: config and CSVs, no checkpoint
+    finished.mkdir()
+    shutil.copy(run / "config.json", finished)
+    with pytest.raises(UsageError, match=r"not a run directory .*\(no checkpoint.pt\)$"):
+        build_prior(f"value=oracle@{finished}", get_task("drawer-close"), 0)
 
 
 def test_exported_oracle_is_the_run_s_oracle(task, tiny_run, tmp_path):
