@@ -4,8 +4,9 @@
 
 Reads the two committed quality tables (written by benchmarks/prior_quality.py and by
 `priorzoo distill report`, both with priorzoo.priors.quality on the same episode seeds) and
-writes one Markdown table per kind: policy = success when executed alone, value = Spearman
-correlation with progress along expert episodes, success = false-positive / false-negative rate.
+writes Markdown tables: policy = success when executed alone; value = Spearman correlation with
+progress along expert episodes, then with the env's dense reward along noisy-expert episodes (all,
+and those that fail: where no progress t/T exists); success = false-positive / false-negative rate.
 Nothing is measured here; the numbers are the CSVs'.
 """
 
@@ -18,29 +19,36 @@ import pandas as pd
 
 TABLES = {"training-free (prior zoo)": Path("reports/prior_quality/quality.csv"),
           "learned here (priorzoo/shipped/)": Path("reports/learned_priors/quality.csv")}  # fmt: skip
-HEADLINE = {"policy": ("success_rate", "success alone"), "value": ("value_spearman", "Spearman with progress")}
+SECTIONS = (("policy", "success_rate", "success alone"),
+            ("value", "value_spearman", "Spearman with progress along expert episodes"),
+            ("value", "value_noisy_spearman", "Spearman with the env's dense reward along noisy-expert episodes"),
+            ("value", "value_failed_spearman", "the same, along the noisy-expert episodes that fail"),
+            ("success", None, "false positives / false negatives"))  # fmt: skip
 
 
-def headline(rows: pd.DataFrame, kind: str) -> pd.Series:
-    if kind == "success":  # two rates per cell
+def headline(rows: pd.DataFrame, column: str | None) -> pd.Series:
+    if column is None:  # success priors: two rates per cell
         return rows.fp_rate.map("{:.1%}".format) + " / " + rows.fn_rate.map("{:.1%}".format)
-    return rows[HEADLINE[kind][0]].map("{:.2f}".format)
+    return rows[column].map("{:.2f}".format)
 
 
 def side_by_side(tables: dict[str, pd.DataFrame]) -> str:
     q = pd.concat([t.assign(source=name) for name, t in tables.items()], ignore_index=True)
     parts = []
-    for kind in ("policy", "value", "success"):
+    for kind, column, what in SECTIONS:
         rows = q[q.kind == kind].copy()
-        rows["cell"] = headline(rows, kind)
+        if column is not None and column in rows:
+            rows = rows[rows[column].notna()]  # rows measured before the column existed
+        if not len(rows):
+            continue
+        rows["cell"] = headline(rows, column)
         grid = rows.pivot_table(index=["source", "spec"], columns="task", values="cell", aggfunc="first")
-        if kind == "success":
+        if column is None:
             pooled = rows.groupby(["source", "spec"])[["false_pos", "negatives", "false_neg", "positives"]].sum()
             grid["all (pooled)"] = ((pooled.false_pos / pooled.negatives).map("{:.1%}".format) + " / "
                                     + (pooled.false_neg / pooled.positives).map("{:.1%}".format))  # fmt: skip
         else:
-            grid["mean"] = rows.groupby(["source", "spec"])[HEADLINE[kind][0]].mean().map("{:.2f}".format)
-        what = "false positives / false negatives" if kind == "success" else HEADLINE[kind][1]
+            grid["mean"] = rows.groupby(["source", "spec"])[column].mean().map("{:.2f}".format)
         parts.append(f"## {kind} priors: {what}\n\n{grid.reset_index().to_markdown(index=False)}\n")
     return "\n".join(parts)
 

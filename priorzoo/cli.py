@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 
@@ -221,8 +224,39 @@ def priors_profile(
         print(f"written: {out}")
 
 
+HARNESS = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
+           for name, annotation, default in (
+               ("device", DeviceOpt, "auto"), ("workers", WorkersOpt, 2), ("group", GroupOpt, None),
+               ("executor", ExecutorOpt, "local"), ("address", AddressOpt, None),
+               ("slurm_cluster", SlurmClusterOpt, "slurm"), ("slurm_partition", SlurmPartitionOpt, None),
+               ("slurm_time", SlurmTimeOpt, 240), ("slurm_cpus", SlurmCpusOpt, 2), ("slurm_gpus", SlurmGpusOpt, 0),
+               ("slurm_sbatch", SlurmSbatchOpt, None), ("dry_run", DryRunOpt, False), ("logger", LoggerOpt, None))]
+
+
+def harness_options(command: Callable[..., None]) -> Callable[..., None]:
+    """Give `command` the options of every command that runs a suite on the harness (bench, tune),
+    declared once in HARNESS; it receives them as `harness`, run_bench's keyword arguments."""
+
+    @functools.wraps(command)
+    def run(**options: Any) -> None:
+        from priorzoo.bench.executors import SlurmOptions
+
+        h = {p.name: options.pop(p.name) for p in HARNESS}
+        slurm = SlurmOptions(h["slurm_cluster"], h["slurm_partition"], h["slurm_time"], h["slurm_cpus"],
+                             h["slurm_gpus"], tuple(h["slurm_sbatch"] or ()))  # fmt: skip
+        harness = {"device": h["device"], "workers": h["workers"], "group": h["group"], "executor": h["executor"],
+                   "address": h["address"], "dry_run": h["dry_run"], "loggers": tuple(h["logger"] or ()),
+                   "slurm": slurm, "live": sys.stdout.isatty()}  # fmt: skip
+        command(**options, harness=harness)
+
+    own = [p for p in inspect.signature(command).parameters.values() if p.name != "harness"]
+    run.__signature__ = inspect.Signature(own + HARNESS)
+    return run
+
+
 @app.command()
 @resumable
+@harness_options
 def bench(
     suite: Annotated[Optional[str], typer.Argument(help="suite name in priorzoo/suites or a .toml path")] = None,
     prior: PriorOpt = None,
@@ -232,70 +266,41 @@ def bench(
     frames: Annotated[Optional[int], typer.Option(help="frames per run", callback=POSITIVE)] = None,
     obs: Annotated[Optional[str], typer.Option(help="state or pixels (default: the scale's)")] = None,
     scale: Annotated[Optional[str], typer.Option(help="paper or cpu (default: paper on a GPU, else cpu)")] = None,
-    device: DeviceOpt = "auto",
-    workers: WorkersOpt = 2,
-    group: GroupOpt = None,
-    executor: ExecutorOpt = "local",
-    address: AddressOpt = None,
-    slurm_cluster: SlurmClusterOpt = "slurm",
-    slurm_partition: SlurmPartitionOpt = None,
-    slurm_time: SlurmTimeOpt = 240,
-    slurm_cpus: SlurmCpusOpt = 2,
-    slurm_gpus: SlurmGpusOpt = 0,
-    slurm_sbatch: SlurmSbatchOpt = None,
     out: Annotated[Optional[Path], typer.Option(help="results directory (re-running resumes it)")] = None,
     reuse: Annotated[Optional[list[Path]], typer.Option(metavar="DIR",
                                                         help="copy the finished runs of the same configuration "
                                                              "from another bench directory instead of training "
                                                              "them again (searched recursively); repeatable")] = None,
-    dry_run: DryRunOpt = False,
-    logger: LoggerOpt = None,
     video_every: Annotated[Optional[int], typer.Option(metavar="N", help=VIDEO_HELP + " (default: the suite's, else 1)",
                                                        callback=NON_NEGATIVE)] = None,
+    *,
+    harness: dict,
 ) -> None:
     """Run a suite of FAC variants over tasks x seeds; keep every result; render the report.
     On a terminal a live table shows each task x variant; otherwise one line per evaluation."""
-    from priorzoo.bench.executors import SlurmOptions
     from priorzoo.bench.run import run_bench
 
-    slurm = SlurmOptions(slurm_cluster, slurm_partition, slurm_time, slurm_cpus, slurm_gpus, tuple(slurm_sbatch or ()))
-    run_bench(suite, out, tuple(prior or ()), _names(tasks), _names(variants), seeds, frames, obs, scale, workers,
-              executor, address, dry_run, loggers=tuple(logger or ()), video_every=video_every,
-              live=sys.stdout.isatty(), group=group, reuse=tuple(reuse or ()), device=device,
-              slurm=slurm)  # fmt: skip
+    run_bench(suite, out, tuple(prior or ()), _names(tasks), _names(variants), seeds, frames, obs, scale,
+              video_every=video_every, reuse=tuple(reuse or ()), **harness)  # fmt: skip
 
 
 @app.command()
 @resumable
+@harness_options
 def tune(
     suite: Annotated[str, typer.Argument(help="a tuning suite: its name or a .toml path (priorzoo/suites/tuning.toml)")] = "tuning",
     out: Annotated[Path, typer.Option(help="tuning directory (re-running resumes it)")] = Path("runs/tuning"),
-    device: DeviceOpt = "auto",
-    workers: WorkersOpt = 2,
-    group: GroupOpt = None,
-    executor: ExecutorOpt = "local",
-    address: AddressOpt = None,
-    slurm_cluster: SlurmClusterOpt = "slurm",
-    slurm_partition: SlurmPartitionOpt = None,
-    slurm_time: SlurmTimeOpt = 240,
-    slurm_cpus: SlurmCpusOpt = 2,
-    slurm_gpus: SlurmGpusOpt = 0,
-    slurm_sbatch: SlurmSbatchOpt = None,
-    dry_run: DryRunOpt = False,
     select_only: Annotated[bool, typer.Option("--select-only", help="train nothing: apply the rule to the runs "
                                               "finished so far (e.g. while another process tunes)")] = False,
-    logger: LoggerOpt = None,
+    *,
+    harness: dict,
 ) -> None:
     """Choose each method's CPU preset on the tuning tasks (outside the eight): run the suite's grid
     (the same budget per method), apply its fixed rule, write OUT/selection.md and OUT/winners.toml.
     Tasks, seeds and priors are the suite's own: a tuning budget cannot be changed from here."""
-    from priorzoo.bench.executors import SlurmOptions
     from priorzoo.bench.tuning import run_tuning
 
-    slurm = SlurmOptions(slurm_cluster, slurm_partition, slurm_time, slurm_cpus, slurm_gpus, tuple(slurm_sbatch or ()))
-    run_tuning(suite, out, select_only=select_only, workers=workers, executor=executor, address=address,
-               dry_run=dry_run, loggers=tuple(logger or ()), live=sys.stdout.isatty(), group=group, device=device,
-               slurm=slurm)  # fmt: skip
+    run_tuning(suite, out, select_only=select_only, **harness)
 
 
 def _names(text: str | None) -> tuple[str, ...] | None:
@@ -343,14 +348,26 @@ def eval_cmd(
 
 @app.command("export-oracle")
 def export_oracle_cmd(
-    run: Annotated[Path, typer.Argument(help="a run directory of `priorzoo train --obs state`")],
+    run: Annotated[Path, typer.Argument(help="a run directory of `priorzoo train --obs state`, or an exported oracle")],
     out: Annotated[Path, typer.Option(help="where the oracle goes, e.g. reports/oracles/drawer-open")],
-) -> None:
+    span: Annotated[Optional[float], typer.Option(help="calibrate value=oracle@OUT to rise by this much from start "
+                                                       "to goal along the value meter's expert episodes")] = None,
+    span_like: Annotated[Optional[str], typer.Option(metavar="SPEC", help="--span: the rise of this value prior on "
+                                                     "the oracle's task, read from --quality")] = None,
+    quality: Annotated[Optional[Path], typer.Option(help="a `priorzoo priors eval --out` table, for --span-like")] = None,
+) -> None:  # fmt: skip
     """Keep a trained state agent as an oracle value prior (`value=oracle@OUT`): its actor and
     critic and their calibration, ~1 MB, without the optimiser state and replay of the run."""
     from priorzoo.trained import export_oracle
 
-    print(f"oracle: {export_oracle(run, out).parent}")
+    if span_like is not None:
+        from priorzoo.priors.quality import value_span
+        from priorzoo.trained import read_oracle_task
+
+        if span is not None or quality is None:
+            raise UsageError("--span-like SPEC needs --quality CSV, and no --span")
+        span = value_span(quality, span_like, read_oracle_task(run))
+    print(f"oracle: {export_oracle(run, out, span).parent}")
 
 
 @app.command()

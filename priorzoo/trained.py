@@ -13,6 +13,13 @@ oracle agent was trained with. SOURCE is either a run directory of `priorzoo tra
 or what `priorzoo export-oracle` makes of one: config.json, the actor and critic in
 oracle.safetensors (~1 MB, no optimiser or replay) and the calibration in oracle.json, small
 enough to commit beside a benchmark.
+
+Two values compared in a figure should differ in what they order, not in their scale (the claims'
+`matched_values` rule). `export-oracle SOURCE --span S` (SOURCE: a run or an exported oracle)
+keeps the 1st-percentile point and moves the upper one so that `value=oracle@OUT` (scale 10)
+rises by S on average from start to goal along the value meter's expert episodes (the span
+`priors eval` reports as value_goal - value_start): e.g. the span of the learned value it is
+compared with on that task.
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ from priorzoo.rundir import CHECKPOINT, CONFIG, REPLAY, obs_shape
 from priorzoo.tasks import Task
 
 CALIBRATION_EPISODES = 100
+ORACLE_SCALE = 10.0  # value=oracle's default SCALE, at which --span is measured
 ORACLE_META, ORACLE_WEIGHTS = "oracle.json", "oracle.safetensors"
 ORACLE_PARTS = ("actor", "critic")  # what min_k Q_k(s, pi(s)) reads
 
@@ -97,22 +105,62 @@ def calibration(agent: Agent, run_dir: Path) -> tuple[float, float]:
     return float(low), float(max(high, low + 1e-6))
 
 
-def export_oracle(run_dir: Path, out: Path) -> Path:
-    """Write the compact oracle of a state run directory into `out` (see the module docstring)."""
+def export_oracle(source: Path, out: Path, span: float | None = None) -> Path:
+    """Write the compact oracle of a state run directory, or of an exported oracle, into `out`
+    (see the module docstring); with `span`, calibrated to rise by it along expert episodes."""
     from safetensors.torch import save_file
 
-    cfg, agent = load_agent(run_dir)
-    if cfg.obs != "state":
-        raise UsageError(f"an oracle value needs a run trained with --obs state; '{run_dir}' used {cfg.obs}")
-    low, high = calibration(agent, run_dir)
+    source = Path(source)
+    if (source / ORACLE_META).is_file():
+        cfg, agent, (low, high) = load_exported(source)
+    else:
+        cfg, agent = load_agent(source)
+        if cfg.obs != "state":
+            raise UsageError(f"an oracle value needs a run trained with --obs state; '{source}' used {cfg.obs}")
+        low, high = calibration(agent, source)
+    meta = {"task": cfg.task, "low": low, "high": high, "calibration_episodes": CALIBRATION_EPISODES,
+            "source": str(source)}  # fmt: skip
+    if span is not None:
+        meta.update(span_calibration(agent, cfg.task, low, high, span))
     state = agent.state_dict()
     out = writable_dir(out, "oracle folder")
     save_file({f"{part}.{k}": v.contiguous() for part in ORACLE_PARTS for k, v in state[part].items()},
               str(out / ORACLE_WEIGHTS))  # fmt: skip
     atomic_write(out / CONFIG, cfg.dumps())
-    meta = {"task": cfg.task, "low": low, "high": high, "calibration_episodes": CALIBRATION_EPISODES,
-            "source": str(run_dir)}  # fmt: skip
     return atomic_write(out / ORACLE_META, json.dumps(meta, indent=2))
+
+
+def span_calibration(agent: Agent, task: str, low: float, high: float, span: float) -> dict:
+    """The upper calibration point with which the oracle's mean rise from start to goal along
+    the value meter's expert episodes is `span` (the lower point kept), found by bisection: the
+    rise only falls as that point moves up past the calibrated one."""
+    from priorzoo.priors.quality import expert_states
+
+    q = np.array([min_q(agent, s[[0, -1]]) for s in expert_states(task)])  # (episodes, 2): start, goal
+
+    def rise(top: float) -> float:
+        v = ORACLE_SCALE * np.clip((q - low) / (top - low), 0.0, 1.0)
+        return float(np.mean(v[:, 1] - v[:, 0]))
+
+    own = rise(high)
+    if not 0 < span <= own:
+        raise UsageError(f"--span {span:g}: accepted: above 0 and at most {own:.3g}, the rise of this oracle "
+                         f"as calibrated on {task} (a larger one would clip its values)")  # fmt: skip
+    lo, hi = high, high + (high - low)
+    while rise(hi) > span:
+        lo, hi = hi, hi + 2 * (hi - low)
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if rise(mid) > span else (lo, mid)
+    return {"high": hi, "span": span, "calibrated_span": own, "span_episodes": len(q)}
+
+
+def read_oracle_task(source: Path) -> str:
+    """The task of a state run directory or an exported oracle."""
+    source = Path(source)
+    if (source / ORACLE_META).is_file():
+        return json.loads((source / ORACLE_META).read_text())["task"]
+    return read_run(source)[0].task
 
 
 def load_exported(source: Path) -> tuple[TrainConfig, Agent, tuple[float, float]]:
@@ -138,7 +186,7 @@ def load_exported(source: Path) -> tuple[TrainConfig, Agent, tuple[float, float]
     "value",
     "oracle",
     "min_k Q_k(s, pi(s)) of a trained state agent (a run dir or an exported oracle), rescaled to [0, SCALE]",
-    params=(Param("scale", 0, 1000, 10),),
+    params=(Param("scale", 0, 1000, ORACLE_SCALE),),
     checkpoint=True,
     needs={"state"},
     header=peek_run,

@@ -16,6 +16,14 @@ workers=${WORKERS:-2}
 pz tune tuning --out reports/tuning --workers "$workers"   # the presets: tuning tasks only
 pz bench fac_cpu --out reports/fac_cpu --workers "$workers"
 pz bench fac_cpu --out reports/fac_cpu --variants FAC --tasks bin-picking --frames 200000 --workers "$workers"
+# fig5's value spans (value_quality.csv, for the claims' matched-scale rule) and its matched oracle:
+# each committed oracle calibrated to the learned value's span on its task (reports/oracles/matched)
+for t in bin-picking button-press-topdown door-open door-unlock drawer-close drawer-open hammer window-close; do
+  pz priors eval value=progress --task "$t" --out reports/fig5/value_quality.csv
+  pz export-oracle "reports/oracles/$t" --out "reports/oracles/matched/$t" --span-like value=progress \
+    --quality reports/fig5/value_quality.csv
+  pz priors eval "value=oracle@reports/oracles/matched/$t" --task "$t" --out reports/fig5/value_quality.csv
+done
 pz bench fig5 --out reports/fig5 --reuse reports/fig6 --workers "$workers"
 pz bench fig6 --out reports/fig6 --reuse reports/fig5 --workers "$workers"
 pz bench fig3 --out reports/fig3 --reuse reports/fac_cpu --workers "$workers"

@@ -146,13 +146,16 @@ def test_fig5_needs_its_oracles(tmp_path, monkeypatch):
         runs = expand(suite, scale)
         sc = suite.scales[scale]
         oracle = [r for r in runs if r.variant == "oracle value"]
-        assert len(runs) == len(sc.tasks) * 9 * sc.seeds
+        matched = [r for r in runs if r.variant == "oracle value (learned value's scale)"]
+        assert len(runs) == len(sc.tasks) * 10 * sc.seeds
         assert {r.task: str(r.config.priors["value"]) for r in oracle} == \
             {t: f"value=oracle@reports/oracles/{t}" for t in sc.tasks}  # fmt: skip
+        assert {r.task: str(r.config.priors["value"]) for r in matched} == \
+            {t: f"value=oracle@reports/oracles/matched/{t}" for t in sc.tasks}  # fmt: skip
         learned = [r for r in runs if r.variant.endswith("(learned value)")]
-        others = [r for r in runs if r.variant != "oracle value" and r not in learned]
+        others = [r for r in runs if r not in oracle + matched + learned]
         assert {str(r.config.priors["value"]) for r in others} == {"value=goal-distance"}  # the suite's [defaults]
-        assert {str(r.config.priors["value"]).split("@")[0] for r in learned} == {"value=vip-indomain"}  # issue 42
+        assert {str(r.config.priors["value"]) for r in learned} == {"value=progress"}  # issues 42-43
 
 
 PRECEDENCE = suite_toml(defaults=("value=goal-distance", "policy=discretized-20"), variants={

@@ -31,6 +31,7 @@ from priorzoo.distill.idm import (
 )
 from priorzoo.distill.indomain_vip import VIPSettings, run_vip, vip_loss
 from priorzoo.distill.policy import PolicySettings, run_policy
+from priorzoo.distill.progress import ProgressBatches, ProgressSettings, progress_loss, run_progress
 from priorzoo.distill.report import LEARNED, write_quality_report
 from priorzoo.distill.success import SuccessSettings, choose_threshold, error_rates, run_success
 from priorzoo.distill.training import FitSettings, fit, predict
@@ -121,6 +122,8 @@ def test_policy_success_vip_load_through_the_registry(tiny_data, tiny_idm, tmp_p
                                           eval_episodes=0, **TINY), progress=False)  # fmt: skip
     vip = run_vip(VIPSettings(videos=tiny_data, out=tmp_path / "vip", work=tmp_path / "w3", eval_episodes=0, **TINY),
                   progress=False)  # fmt: skip
+    prog = run_progress(ProgressSettings(videos=tiny_data, out=tmp_path / "prog", work=tmp_path / "w4", eval_episodes=0,
+                                         batch_size=16, **TINY), progress=False)  # fmt: skip
     task = get_task("drawer-close")
     frames = load_episodes(tiny_data, tasks=["drawer-close"])[0].frames[:5]
     obs = {"frame": frames, "state": np.zeros((5, 39), np.float32), "success": np.zeros(5, np.float32)}
@@ -129,12 +132,13 @@ def test_policy_success_vip_load_through_the_registry(tiny_data, tiny_idm, tmp_p
         assert actions.shape == (5, 4) and actions.dtype == np.float32 and np.abs(actions).max() <= 1
     flags = build_prior(f"success=classifier@{success}", task, seed=0)(obs)
     assert flags.shape == (5,) and set(np.unique(flags)) <= {0.0, 1.0}
-    value = build_prior(f"value=vip-indomain@{vip}", task, seed=0)
-    value.begin_episode(render_env, episode_seed=3)
-    v = value(obs)
-    assert v.shape == (5,) and np.all(v <= 0)
+    for spec in (f"value=vip-indomain@{vip}", f"value=progress@{prog}"):
+        value = build_prior(spec, task, seed=0)
+        value.begin_episode(render_env, episode_seed=3)
+        v = value(obs)
+        assert v.shape == (5,) and np.all(v <= 0)
     for folder, name, step in ((policy, "distilled", "policy"), (success, "classifier", "success"),
-                               (vip, "vip-indomain", "vip")):  # fmt: skip
+                               (vip, "vip-indomain", "vip"), (prog, "progress", "progress")):  # fmt: skip
         config = read_config(folder)
         assert config["name"] == name and config["tasks"] == list(TASKS)
         cmd = config["train_command"]
@@ -142,7 +146,7 @@ def test_policy_success_vip_load_through_the_registry(tiny_data, tiny_idm, tmp_p
     assert "priorzoo distill idm " in read_config(policy)["train_command"]  # the labeller's recipe is part of it
     assert 0 < read_config(success)["arch"]["threshold"] < 1
     report = write_quality_report(tmp_path, tmp_path / "none.csv", tmp_path / "quality.md").read_text()
-    assert all(f"`{f.name}`" in report for f in (policy, success, vip)) and "priorzoo distill vip " in report
+    assert all(f"`{f.name}`" in report for f in (policy, success, vip, prog)) and "priorzoo distill vip " in report
     with pytest.raises(UsageError, match="trained for"):
         build_prior(f"policy=distilled@{policy}", get_task("door-open"), seed=0)
     with pytest.raises(UsageError, match="not a policy prior"):
@@ -362,6 +366,30 @@ def test_vip_loss_prefers_embeddings_ordered_by_progress():
     assert loss_for(ordered.reshape(-1, 2)) < loss_for(reversed_.reshape(-1, 2))
 
 
+def test_progress_batches_pair_each_frame_with_its_videos_goal():
+    videos = [np.full((n, 3, 84, 84), i, np.uint8) for i, n in enumerate((3, 5))]
+    data = ProgressBatches(videos, shift=0)
+    frames, goal_index, remaining = data.batch(np.array([0, 2, 3, 6, 7]), np.random.default_rng(0))
+    assert len(frames) == 5 + 2  # the two distinct goals once each
+    goals = frames[5:][goal_index]
+    assert goals[:, 0, 0, 0].tolist() == [0, 0, 1, 1, 1]  # each frame's own video's goal
+    np.testing.assert_allclose(remaining, [1.0, 0.0, 1.0, 0.25, 0.0])
+
+
+def test_progress_loss_is_lowest_when_distance_follows_what_is_left():
+    model = GoalEmbedding(8, 2)
+    remaining = torch.linspace(1, 0, 10)
+    goal_index = torch.zeros(10, dtype=torch.long)
+
+    def loss_for(distances: torch.Tensor) -> float:
+        embeddings = torch.cat([torch.stack([distances, 0 * distances], 1), torch.zeros(1, 2)])
+        model.forward = lambda f: embeddings  # the loss only sees phi's outputs
+        return float(progress_loss(model, torch.zeros(11, 3, 84, 84), goal_index, remaining, scale=4.0))
+
+    assert loss_for(4 * remaining) == pytest.approx(0.0, abs=1e-12)
+    assert loss_for(4 * remaining) < loss_for(4 * remaining.flip(0)) and loss_for(4 * remaining) < loss_for(2 * remaining)
+
+
 def test_threshold_minimises_fp_plus_fn():
     truth = np.array([0] * 90 + [1] * 10, bool)
     prob = np.concatenate([np.linspace(0, 0.3, 90), np.linspace(0.6, 0.9, 10)])
@@ -458,7 +486,8 @@ def _changed(f, tmp: Path):
 @pytest.mark.parametrize("name, pipeline", [("idm", "priorzoo.distill.idm:run_idm"),
                                             ("policy", "priorzoo.distill.policy:run_policy"),
                                             ("success", "priorzoo.distill.success:run_success"),
-                                            ("vip", "priorzoo.distill.indomain_vip:run_vip")])  # fmt: skip
+                                            ("vip", "priorzoo.distill.indomain_vip:run_vip"),
+                                            ("progress", "priorzoo.distill.progress:run_progress")])  # fmt: skip
 def test_a_distill_command_is_made_of_its_settings(name, pipeline, tmp_path, monkeypatch):
     """Each field of a pipeline's settings is an option of its command, with the help its metadata
     gives (so a new option is one field), and the exact command a checkpoint records gives back,
@@ -474,7 +503,8 @@ def test_a_distill_command_is_made_of_its_settings(name, pipeline, tmp_path, mon
 
     module_name, _, function = pipeline.partition(":")
     module = importlib.import_module(module_name)
-    cls = {"idm": IDMSettings, "policy": PolicySettings, "success": SuccessSettings, "vip": VIPSettings}[name]
+    cls = {"idm": IDMSettings, "policy": PolicySettings, "success": SuccessSettings, "vip": VIPSettings,
+           "progress": ProgressSettings}[name]
     options = {p.name: p for p in typer.main.get_command(cli.app).commands[name].params}
     fields = dataclasses.fields(cls)
     assert {f.name for f in fields} | {"stop_after", "threads"} <= set(options) - {"help"}

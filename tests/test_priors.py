@@ -4,6 +4,7 @@ the scripted expert, the oracle value and the PriorSet."""
 from __future__ import annotations
 
 import copy
+import json
 import shutil
 
 import numpy as np
@@ -242,3 +243,28 @@ def test_exported_oracle_is_the_run_s_oracle(task, tiny_run, tmp_path):
     with pytest.raises(UsageError, match="does not match its config") as e:
         build_prior(f"value=oracle@{tmp_path / 'oracle'}", task, 0)
     assert "\n" not in str(e.value) and "q2" in str(e.value)
+
+
+def test_an_oracle_exported_at_a_span_rises_by_it(tmp_path):
+    """`export-oracle --span S` (here of a committed exported oracle) moves the calibration so that
+    the value meter measures a rise of S from start to goal; `--span-like` reads S from a quality
+    table; a span the oracle cannot reach unclipped is refused in one line."""
+    from conftest import ROOT, assert_cli_usage_error, run_cli, run_cli_here
+
+    from priorzoo.priors.quality import evaluate_prior, save_rows
+
+    source = ROOT / "reports" / "oracles" / "door-unlock"
+    res = run_cli("export-oracle", str(source), "--out", str(tmp_path / "two"), "--span", "2")
+    assert res.returncode == 0, res.stderr[-2000:]
+    row = evaluate_prior(f"value=oracle@{tmp_path / 'two'}", "door-unlock", progress=False)
+    assert row["value_goal"] - row["value_start"] == pytest.approx(2.0, abs=1e-3)
+    save_rows(tmp_path / "q.csv", [{**row, "spec": "value=learned"}])
+    res = run_cli("export-oracle", str(source), "--out", str(tmp_path / "like"), "--span-like", "value=learned",
+                  "--quality", str(tmp_path / "q.csv"))  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert json.loads((tmp_path / "like" / "oracle.json").read_text())["span"] == pytest.approx(2.0, abs=1e-3)
+    assert_cli_usage_error(run_cli_here("export-oracle", str(source), "--out", str(tmp_path / "big"), "--span", "50"),
+                           "--span 50", "at most")  # fmt: skip
+    assert_cli_usage_error(run_cli_here("export-oracle", str(source), "--out", str(tmp_path / "no"), "--span-like",
+                                        "value=nosuch", "--quality", str(tmp_path / "q.csv")),
+                           "value=nosuch", "value=learned")  # fmt: skip

@@ -119,6 +119,12 @@ def test_progress_like_value_correlates_with_progress(envs, temporary_prior):
     rev = evaluate_prior("value=qtest_reverse", "drawer-close", episodes=3, envs=envs, progress=False)
     assert rev["value_spearman"] == pytest.approx(-row["value_spearman"])
     assert rev["value_goal_above_start"] == 0.0
+    # along the noisy-expert episodes the env's dense reward is the yardstick: the hand-made
+    # potential follows it, its reverse mirrors it, and the failed ones are counted
+    assert row["value_noisy_spearman"] > 0.3
+    assert rev["value_noisy_spearman"] == pytest.approx(-row["value_noisy_spearman"])
+    assert 0 <= row["value_failed_episodes"] == rev["value_failed_episodes"] <= 3
+    assert math.isnan(row["value_failed_spearman"]) == (row["value_failed_episodes"] == 0)
 
 
 def test_value_profile_follows_the_value_meter_episodes(envs, temporary_prior):

@@ -46,6 +46,7 @@ from priorzoo.bench.suite import variant_slug
 from priorzoo.config import TrainConfig, make_config
 from priorzoo.files import atomic_write
 from priorzoo.methods import get_method
+from priorzoo.priors.quality import value_spans
 
 VERDICTS = ("not run yet", "in progress", "not reproduced", "inconclusive", "partly", "reproduced")  # worst first
 VALUE_SPAN_RATIO = 1.25  # two value priors are at one scale when their spans differ by at most this factor
@@ -151,7 +152,8 @@ class Claim:
 
 
 CPU = "state agent, 100k frames (paper: pixels, up to 1M), 3 seeds"
-LEARNED = "policy discretized-50, learned in-domain VIP value"
+LEARNED = "policy discretized-50, learned progress value (value=progress)"
+LEARNED_VIP = "policy discretized-50, learned in-domain VIP value"  # the first Fig. 3's
 PRIVILEGED = "reference: value held at the privileged goal-distance (a hand-designed shaping)"
 
 
@@ -177,18 +179,19 @@ CLAIMS = (
     # Fig. 3 judged on FAC made of the paper's three mechanisms (preset `mechanisms`, chosen on the
     # tuning tasks), one prior removed at a time; the cpu preset's ablation beside it
     *_ablation_claims("fig3_mechanisms", f"{CPU}; {LEARNED}; FAC of the paper's three mechanisms only", False),
-    *_ablation_claims("fig3", f"{CPU}; {LEARNED}; reference: FAC's cpu preset, whose ablations also remove "
+    *_ablation_claims("fig3", f"{CPU}; {LEARNED_VIP}; reference: FAC's cpu preset, whose ablations also remove "
                       "the prior uses tied to the removed prior", True),
     Claim("FAC is robust to noisy priors: with 20% or 50% uniform noise in the discretized policy it "
           "still reaches 100% on many tasks", "fig5",
           (Solves("discretized-20 (learned value)", 5), Solves("discretized-50 (learned value)", 5)),
-          f"{CPU}; learned in-domain VIP value"),
+          f"{CPU}; learned progress value"),
     Claim("Better policy priors make FAC more sample-efficient", "fig5",
           (Better("discretized-20 (learned value)", "discretized-50 (learned value)"),),
-          f"{CPU}; learned in-domain VIP value; only discretized-20 against -50 (expert and discretized: reference row)"),
+          f"{CPU}; learned progress value; only discretized-20 against -50 (expert and discretized: reference row)"),
     Claim("A better (oracle) value prior speeds FAC up further", "fig5",
-          (Better("oracle value", "discretized-50 (learned value)", matched_values=True),),
-          f"{CPU}; policy discretized-50; the oracle against the learned in-domain VIP, at matched scale"),
+          (Better("oracle value (learned value's scale)", "discretized-50 (learned value)", matched_values=True),),
+          f"{CPU}; policy discretized-50; the oracle against the learned progress value, the oracle calibrated "
+          "to its span on each task (reports/oracles/matched/)"),
     Claim("FAC works with a success classifier's error rates (1.7% false positives, 9.9% false negatives)", "fig6",
           (Solves("classifier error rates (learned value)", 6),), f"{CPU}; {LEARNED}"),
     Claim("FAC works with a distilled success classifier: a limited drop from the ground truth, far above no "
@@ -211,13 +214,6 @@ CLAIMS = (
           (Solves("shipped classifier", 6), Better("shipped classifier", "no success prior", "final")),
           f"{CPU}; the shipped classifier; {PRIVILEGED}", True),
 )  # fmt: skip
-
-
-def value_spans(quality_csv: Path) -> pd.DataFrame:
-    """Columns value (the spec), task, span (value_goal - value_start) of a `priors eval` table."""
-    q = pd.read_csv(quality_csv)
-    q = q[q.kind == "value"]
-    return pd.DataFrame({"value": q.spec, "task": q.task, "span": q.value_goal - q.value_start})
 
 
 def finished_results(folder: Path) -> pd.DataFrame | None:

@@ -1,4 +1,4 @@
-"""`priorzoo distill {data,idm,policy,success,vip,report}`: train the learned priors.
+"""`priorzoo distill {data,idm,policy,success,vip,progress,report}`: train the learned priors.
 
 Registered in priorzoo/cli.py with
 `from priorzoo.distill.cli import app as distill_app; app.add_typer(distill_app, name="distill")`;
@@ -8,7 +8,7 @@ Every training command resumes from its `--work` folder (default runs/distill/<o
 writes a checkpoint folder to `--out` whose config records the exact command (every option
 spelled out) that re-creates it, and, for priors, measures it with `evaluate_prior`.
 Options left out take the pipeline's defaults (Table 1 of the paper where it gives them).
-The four training commands are made from their settings (priorzoo.distill.settings): an option
+The training commands are made from their settings (priorzoo.distill.settings): an option
 per field, its help and range from the field's metadata.
 """
 
@@ -30,6 +30,7 @@ from priorzoo.distill.settings import (
     IDMSettings,
     Invocation,
     PolicySettings,
+    ProgressSettings,
     SuccessSettings,
     VIPSettings,
     option_of,
@@ -123,6 +124,8 @@ training_command("success", SuccessSettings, Invocation, "priorzoo.distill.succe
                  "episodes.")  # fmt: skip
 training_command("vip", VIPSettings, Invocation, "priorzoo.distill.indomain_vip:run_vip",
                  "Train an in-domain VIP encoder on task videos (the VIP objective, a small CPU-sized backbone).")
+training_command("progress", ProgressSettings, Invocation, "priorzoo.distill.progress:run_progress",
+                 "Train a progress value on task videos: the goal-embedding distance regresses the fraction left.")
 
 
 @app.command()

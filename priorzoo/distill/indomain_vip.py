@@ -23,6 +23,8 @@ same for the encoder as initialised (raw pixel structure already ranks frames so
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
@@ -32,8 +34,8 @@ from scipy.stats import spearmanr
 
 from priorzoo.distill.data import MANIFEST, read_manifest, split_episodes
 from priorzoo.distill.pipeline import Card, seeded, ship_trained, train_network
-from priorzoo.distill.settings import VIPSettings
-from priorzoo.distill.training import predict, random_shift
+from priorzoo.distill.settings import ProgressSettings, VIPSettings
+from priorzoo.distill.training import Batches, FitResult, predict, random_shift
 from priorzoo.distill.videos import Video, load_videos, video_tasks
 from priorzoo.errors import UsageError
 from priorzoo.nets import GoalEmbedding
@@ -97,25 +99,41 @@ def progress_spearman(model: GoalEmbedding, videos: list[Video]) -> float:
     return float(np.mean(rhos)) if rhos else float("nan")
 
 
-def run_vip(settings: VIPSettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
+@dataclass
+class GoalEmbeddingFit:
+    """A goal-embedding encoder trained on goal videos (VIP's objective or another), for its card."""
+
+    model: GoalEmbedding
+    result: FitResult
+    arch: dict
+    tasks: list[str]
+    metrics: dict
+    data_command: str  # the command that rendered the videos ('' for videos made elsewhere)
+    summary: str  # what it was trained on: "<source>: N videos (F frames) train, M held out (...)"
+
+
+def fit_goal_embedding(settings: VIPSettings | ProgressSettings, batches: Callable[[list[np.ndarray], int], Batches],
+                       loss: Callable[..., torch.Tensor], label: str, fingerprint: dict,
+                       stop_after: int | None = None, progress: bool = True) -> GoalEmbeddingFit | None:  # fmt: skip
+    """GoalEmbedding trained with `loss` on `batches` of the settings' goal videos (held-out ones
+    apart); None when `stop_after` ended it first. `fingerprint`: the objective's own settings."""
     settings.check_paths()
     all_videos = load_videos(settings.videos)
     videos = goal_videos(all_videos)
     if not videos:
         raise UsageError(f"no video in '{settings.videos}' reaches its goal (with at least 3 frames)")
-    tasks = video_tasks(videos)
     train, val = split_episodes(videos, settings.val_fraction)
     arch = {"network": "vip", "channels": settings.channels, "size": settings.size,
             "embed_dim": settings.embed_dim, "image_size": 84}  # fmt: skip
-    data = VIPBatches([v.frames for v in train], settings.shift)
+    data = batches([v.frames for v in train], settings.shift)
     fingerprint = {"arch": arch, "videos": [f"{v.task}/{v.name}:{len(v.frames)}" for v in train],
-                   "shift": settings.shift, "gamma": settings.gamma}  # fmt: skip
+                   "shift": settings.shift, **fingerprint}  # fmt: skip
     encoder = partial(GoalEmbedding, settings.channels, settings.embed_dim)
     # pixel distances already rank frames by progress somewhat: the untrained encoder (the same
     # initial weights as the one trained) is the baseline
     untrained = progress_spearman(seeded(settings.seed, encoder).eval(), val)
-    model, result = train_network(settings, encoder, data, lambda m, f: vip_loss(m, f, settings.gamma), label="vip",
-                                  fingerprint=fingerprint, stop_after=stop_after, progress=progress)  # fmt: skip
+    model, result = train_network(settings, encoder, data, loss, label=label, fingerprint=fingerprint,
+                                  stop_after=stop_after, progress=progress)  # fmt: skip
     if not result.finished:
         return None
     metrics = {"val_spearman": progress_spearman(model, val), "val_spearman_untrained": untrained,
@@ -124,15 +142,23 @@ def run_vip(settings: VIPSettings, stop_after: int | None = None, progress: bool
     rendered = (Path(settings.videos) / MANIFEST).is_file()
     source = (f"the noisy-expert episodes of {settings.videos} cut at their first success "
               f"({len(videos)} of {len(all_videos)} succeed)") if rendered else f"the videos in {settings.videos}"
+    summary = (f"{source}: {len(train)} videos ({data.size} frames) train, {len(val)} held out (progress Spearman "
+               f"{metrics['val_spearman']:.2f} there, {untrained:.2f} for the untrained encoder)")  # fmt: skip
     data_command = read_manifest(settings.videos)["command"] if rendered else ""
-    return ship_trained("vip", settings, model, result, Card(
-        "value", "vip-indomain", arch, tasks, data_command, metrics,
+    return GoalEmbeddingFit(model, result, arch, video_tasks(videos), metrics, data_command, summary)
+
+
+def run_vip(settings: VIPSettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
+    fitted = fit_goal_embedding(settings, VIPBatches, lambda m, f: vip_loss(m, f, settings.gamma), "vip",
+                                {"gamma": settings.gamma}, stop_after, progress)  # fmt: skip
+    if fitted is None:
+        return None
+    return ship_trained("vip", settings, fitted.model, fitted.result, Card(
+        "value", "vip-indomain", fitted.arch, fitted.tasks, fitted.data_command, fitted.metrics,
         about="In-domain VIP value prior: V(o) = -||phi(o) - phi(g)||_2, g = the scripted expert's first "
               "success frame on the episode's layout; phi = the paper's downsample model "
               f"({settings.size} size: {settings.channels} planes) + Linear -> {settings.embed_dim}, trained with "
-              f"the VIP objective (gamma {settings.gamma:g}) on {source}: {len(train)} videos ({data.size} frames) "
-              f"train, {len(val)} held out (progress Spearman {metrics['val_spearman']:.2f} there, "
-              f"{untrained:.2f} for the untrained encoder). ",
+              f"the VIP objective (gamma {settings.gamma:g}) on {fitted.summary}. ",
         quality=f"Quality: evaluate_prior along {settings.eval_episodes} scripted-expert episodes per task. Metrics: "
                 "mean_* = evaluate_prior averaged over the tasks; val_spearman / train_spearman = value against "
                 "progress on the held-out / training videos (priorzoo/distill/indomain_vip.py).",

@@ -1,4 +1,4 @@
-"""What the four training pipelines share: their exact command, their tail, quality, shipping.
+"""What the training pipelines share: their exact command, their tail, quality, shipping.
 
 - `command(name, settings)` renders a pipeline's settings (priorzoo.distill.settings) back as the
   exact `priorzoo distill NAME ...` line (every option explicit, so a later change of a default

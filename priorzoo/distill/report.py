@@ -15,7 +15,8 @@ from priorzoo.checkpoint import COMPONENT, find_checkpoints, read_config
 from priorzoo.distill.success import pooled_counts
 from priorzoo.priors.quality import load_rows, markdown
 
-LEARNED = {(COMPONENT, "idm"), ("policy", "distilled"), ("success", "classifier"), ("value", "vip-indomain")}
+LEARNED = {(COMPONENT, "idm"), ("policy", "distilled"), ("success", "classifier"), ("value", "vip-indomain"),
+           ("value", "progress")}
 HEADLINE = {
     "idm": ("val_mse", "val_chance_mse", *(f"val_{source}_mse_over_chance_{d}" for source in ("random", "noisy")
                                           for d in ("x", "y", "z", "gripper")), "val_keypoint_rms_px"),
@@ -24,6 +25,7 @@ HEADLINE = {
                    "threshold"),
     "vip-indomain": ("mean_value_spearman", "mean_value_goal_above_start", "val_spearman", "val_spearman_untrained"),
 }
+HEADLINE["progress"] = HEADLINE["vip-indomain"]
 
 
 def learned_checkpoints(root: Path) -> dict[str, tuple[Path, dict]]:

@@ -1,4 +1,4 @@
-"""The settings of the four training pipelines (`priorzoo distill idm / policy / success / vip`),
+"""The settings of the training pipelines (`priorzoo distill idm / policy / success / vip / progress`),
 each written once: a dataclass field, whose metadata (`option`) is what its command-line option
 says and checks. priorzoo.distill.cli builds every command's options from these fields, and
 `pipeline.command` writes them back as the exact command line; a new option is one field.
@@ -193,6 +193,19 @@ class VIPSettings(PriorSettings):
     batch_size: int = redefault(TrainSettings, "batch_size", 64)
     lr: float = redefault(TrainSettings, "lr", 1e-4)  # VIP's (Adam: weight decay 0)
     weight_decay: float = redefault(TrainSettings, "weight_decay", 0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ProgressSettings(PriorSettings):
+    videos: Path = field(metadata=VIDEOS)
+    out: Path = redefault(TrainSettings, "out", SHIPPED_IN_CHECKOUT / "progress-cpu")
+    embed_dim: int = field(default=64, metadata=option("embedding size", POSITIVE))
+    scale: float = field(default=4.0, metadata=option(
+        "the value's span along a video: ||phi(o_t) - phi(g)|| is trained towards scale x (1 - t/T)",
+        bounded(0, above=True)))
+    epochs: int = redefault(TrainSettings, "epochs", 20)
+    batch_size: int = redefault(TrainSettings, "batch_size", 128)
+    lr: float = redefault(TrainSettings, "lr", 3e-4)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -5,7 +5,8 @@
 - `success=classifier@PATH`: the success classifier M_R(o | T), success when its probability
   exceeds the threshold chosen on held-out data (the checkpoint's `arch.threshold`);
 - `value=vip-indomain@PATH`: -||phi(o) - phi(g)|| with an in-domain VIP encoder phi and the
-  episode's goal image (GoalImageValue).
+  episode's goal image (GoalImageValue);
+- `value=progress@PATH`: the same value, phi trained to regress the fraction of a video left.
 
 PATH is a checkpoint folder (priorzoo.checkpoint) or `hf:ORG/NAME@REV`; weights load strictly.
 Without `@PATH` each loads the CPU-size checkpoint shipped in the repository's `priorzoo/shipped/`
@@ -96,17 +97,34 @@ class ClassifierSuccess(TaskConditionedPrior, SuccessPrior):
         return (torch.sigmoid(self.outputs(obs)[:, 0]) > self.threshold).numpy().astype(np.float32)
 
 
-@register_prior(
-    "value", "vip-indomain", "in-domain VIP goal distance -||phi(o)-phi(g)|| (a small encoder trained "
-    "here, priorzoo distill vip), g = the scripted expert's first success frame", checkpoint=True, shipped="vip-indomain-cpu", needs={"frame"},
-)  # fmt: skip
-class InDomainVIPValue(GoalImageValue):
+class GoalEmbeddingValue(GoalImageValue):
+    """A GoalImageValue whose encoder is a checkpoint of this kind's `name` (84x84 frames)."""
+
+    name: str
+
     def __init__(self, task: Task, seed: int, source: Path) -> None:
-        encoder, _ = load_checkpoint(source, "value", "vip-indomain")
+        encoder, _ = load_checkpoint(source, "value", self.name)
         super().__init__(task, seed, encoder)
 
     def begin_episode(self, env, episode_seed: int) -> None:
         if env.renders and env.image_size != IMAGE_SIZE:
-            raise UsageError(f"value=vip-indomain reads {IMAGE_SIZE}x{IMAGE_SIZE} frames; "
+            raise UsageError(f"value={self.name} reads {IMAGE_SIZE}x{IMAGE_SIZE} frames; "
                              f"the env renders {env.image_size}")
         super().begin_episode(env, episode_seed)
+
+
+@register_prior(
+    "value", "vip-indomain", "in-domain VIP goal distance -||phi(o)-phi(g)|| (a small encoder trained "
+    "here, priorzoo distill vip), g = the scripted expert's first success frame", checkpoint=True, shipped="vip-indomain-cpu", needs={"frame"},
+)  # fmt: skip
+class InDomainVIPValue(GoalEmbeddingValue):
+    name = "vip-indomain"
+
+
+@register_prior(
+    "value", "progress", "goal distance -||phi(o)-phi(g)|| trained to regress the fraction of a task video "
+    "left (priorzoo distill progress), g = the scripted expert's first success frame", checkpoint=True,
+    shipped="progress-cpu", needs={"frame"},
+)  # fmt: skip
+class ProgressValue(GoalEmbeddingValue):
+    name = "progress"

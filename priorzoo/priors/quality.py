@@ -21,7 +21,12 @@ value   Evaluated along scripted-expert episodes, each cut at its first success 
         value and progress t/T, averaged over the successful episodes (a value constant along
         an episode counts 0: it ranks nothing); `value_goal_above_start`: fraction of them with
         V(goal-reaching frame) > V(start frame); `value_start` / `value_goal`: mean values there;
-        `value_episodes`: how many successful expert episodes were used.
+        `value_episodes`: how many successful expert episodes were used. Then along N noisy-expert
+        episodes (the expert's action + Gaussian noise of std NOISY_STD, the distillation data's,
+        so many fail), where no t/T exists: `value_noisy_spearman`, Spearman between the value and
+        Meta-World's own dense reward (hand-designed and privileged: a yardstick here, never a
+        prior) over all of them from their first step, each cut at its first success; `value_failed_spearman`, the same
+        over those that never succeed, `value_failed_episodes` how many.
 success Compared with the environment's per-step ground truth on every observation (resets
         included) of N scripted-expert and N uniform-random-action episodes. Per source
         (`expert_`, `random_`) and pooled (no prefix): `frames`, `positives`, `negatives`,
@@ -61,13 +66,15 @@ QUALITY_SPLIT = 2  # episode_seed split of the quality meters (0 = train, 1 = ev
 KEY = ["spec", "task", "episodes", "seed"]  # what identifies a row (resuming skips it)
 BASE_COLUMNS = ["kind", *KEY]
 POLICY_COLUMNS = ["success_rate", "first_success_step", "action_l2", "action_abs", "steps"]
-VALUE_COLUMNS = ["value_spearman", "value_goal_above_start", "value_start", "value_goal", "value_episodes"]
+VALUE_COLUMNS = ["value_spearman", "value_goal_above_start", "value_start", "value_goal", "value_episodes",
+                 "value_noisy_spearman", "value_failed_spearman", "value_failed_episodes"]
+NOISY_STD = 0.3  # the value meter's noisy-expert episodes: priorzoo distill data's default noise
 _COUNTS = ["frames", "positives", "negatives", "false_pos", "false_neg"]
 SUCCESS_COLUMNS = [
     f"{src}{name}" for src in ("", "expert_", "random_") for name in ("fp_rate", "fn_rate", *_COUNTS)
 ]
 COLUMNS = BASE_COLUMNS + POLICY_COLUMNS + VALUE_COLUMNS + SUCCESS_COLUMNS + ["wall_s"]
-INT_COLUMNS = {"episodes", "seed", "steps", "value_episodes", *(c for c in SUCCESS_COLUMNS if "rate" not in c)}
+INT_COLUMNS = {"episodes", "seed", "steps", "value_episodes", "value_failed_episodes", *(c for c in SUCCESS_COLUMNS if "rate" not in c)}
 KIND_COLUMNS = {"policy": POLICY_COLUMNS, "value": VALUE_COLUMNS, "success": SUCCESS_COLUMNS}
 
 
@@ -77,6 +84,7 @@ class Episode:
 
     obs: dict[str, np.ndarray]  # "state" (T+1, 39), "success" (T+1,), "frame" (T+1, 3, H, W) if rendered
     actions: np.ndarray  # (T, 4) float32, as executed (clipped)
+    rewards: np.ndarray  # (T+1,) the env's dense reward of the step into each observation (0 at reset)
 
     @property
     def success(self) -> np.ndarray:
@@ -186,6 +194,24 @@ def load_rows(path: str | Path) -> pd.DataFrame:
     return _frame(pd.read_csv(path).to_dict("records"))
 
 
+def value_spans(path: str | Path) -> pd.DataFrame:
+    """Columns value (the spec), task, span (value_goal - value_start: the value's rise from start
+    to goal along the meter's expert episodes) of the value rows of a quality table."""
+    q = pd.read_csv(path)
+    q = q[q.kind == "value"]
+    return pd.DataFrame({"value": q.spec, "task": q.task, "span": q.value_goal - q.value_start})
+
+
+def value_span(path: str | Path, spec: str, task: str) -> float:
+    """The span of value prior `spec` on `task` in the quality table at `path`."""
+    spans = value_spans(path)
+    found = spans[(spans.value == spec) & (spans.task == task)].span
+    if len(found) != 1 or not np.isfinite(found.iloc[0]):
+        known = ", ".join(sorted(set(spans.value[spans.task == task]))) or "none"
+        raise UsageError(f"'{path}' has no one span of {spec} on {task} (value priors measured there: {known})")
+    return float(found.iloc[0])
+
+
 def save_rows(path: str | Path, rows: Sequence[dict]) -> pd.DataFrame:
     """Merge rows into a CSV (a row with the same spec, task, episodes and seed is replaced),
     written atomically; returns the whole table."""
@@ -290,7 +316,7 @@ def rollout(env, ep_seed: int, act: Callable[[dict], np.ndarray], priors: Sequen
     for p in priors:
         p.begin_episode(env, ep_seed)
     s = env.reset(ep_seed)
-    states, successes, images, actions = [s.state], [s.success], [s.frame], []
+    states, successes, images, actions, rewards = [s.state], [s.success], [s.frame], [], [s.reward]
     while not s.last:
         a = np.clip(np.asarray(act(prior_obs(s.state, s.success, s.frame if frames else None)), np.float32)
                     .reshape(-1), -1.0, 1.0)  # fmt: skip
@@ -299,12 +325,13 @@ def rollout(env, ep_seed: int, act: Callable[[dict], np.ndarray], priors: Sequen
         states.append(s.state)
         successes.append(s.success)
         images.append(s.frame)
+        rewards.append(s.reward)
     obs = {"state": np.stack(states).astype(np.float32), "success": np.asarray(successes, np.float32)}
     if frames:
         if images[0] is None:
             raise UsageError("this prior reads frames but the env was built without rendering")
         obs["frame"] = np.stack(images)
-    return Episode(obs, np.stack(actions))
+    return Episode(obs, np.stack(actions), np.asarray(rewards, np.float64))
 
 
 def _expert(task: Task, seed: int) -> Prior:
@@ -353,26 +380,63 @@ def _policy_metrics(prior, env, task, episodes, seed, frames, progress) -> dict:
             "steps": int(sum(len(x) for x in l2))}  # fmt: skip
 
 
+def _expert_episodes(env, task, episodes, seed, priors, frames, progress):
+    """(episode index, observations from reset to its first success included) of each of the value
+    meter's scripted-expert episodes that succeeds at step 2 or later (a ranking needs 3 points)."""
+    expert = _expert(task, seed)
+    for i in range(episodes):
+        ep = rollout(env, quality_seed(seed, i), lambda o: expert(o)[0], [*priors, expert], frames)
+        hit = ep.first_success()
+        progress(i + 1, episodes)
+        if hit is not None and hit >= 2:
+            yield i, ep.head(hit + 1)
+
+
 def _expert_values(prior, env, task, episodes, seed, frames, progress) -> list[tuple[int, np.ndarray]]:
-    """(episode index, the value at each of its steps from reset to its first success included)
-    for each scripted-expert episode that succeeds at step 2 or later (a ranking needs 3 points)."""
+    """(episode index, the value at each step) along the value meter's expert episodes."""
+    return [(i, np.asarray(prior(obs), np.float64).reshape(-1))
+            for i, obs in _expert_episodes(env, task, episodes, seed, [prior], frames, progress)]  # fmt: skip
+
+
+def expert_states(task: str | Task, episodes: int = 20, seed: int = 0) -> list[np.ndarray]:
+    """The states (T_i + 1, 39) of the value meter's expert episodes (those `evaluate_prior`'s
+    value_spearman uses), render-free: for calibrating a state value on the same episodes."""
+    task = get_task(task) if isinstance(task, str) else task
+    with EnvCache(seed) as envs:
+        env = envs.get(task, render=False)
+        return [obs["state"] for _, obs in _expert_episodes(env, task, episodes, seed, [], False, lambda *_: None)]
+
+
+def _noisy_values(prior, env, task, episodes, seed, frames, progress) -> list[tuple[bool, np.ndarray, np.ndarray]]:
+    """(succeeded, value, env reward) along each noisy-expert episode, cut at its first success."""
     expert = _expert(task, seed)
     traces = []
     for i in range(episodes):
-        ep = rollout(env, quality_seed(seed, i), lambda o: expert(o)[0], [prior, expert], frames)
+        rng = np.random.default_rng([seed, QUALITY_SPLIT, i, 2])
+        act = lambda o, rng=rng: expert(o)[0] + rng.normal(0.0, NOISY_STD, 4)  # noqa: E731
+        ep = rollout(env, quality_seed(seed, i), act, [prior, expert], frames)
         hit = ep.first_success()
-        if hit is not None and hit >= 2:
-            traces.append((i, np.asarray(prior(ep.head(hit + 1)), np.float64).reshape(-1)))
-        progress(i + 1, episodes)
+        end = len(ep.rewards) if hit is None else hit + 1
+        traces.append((hit is not None, np.asarray(prior(ep.head(end)), np.float64).reshape(-1), ep.rewards[:end]))
+        progress(episodes + i + 1, 2 * episodes)
     return traces
 
 
 def _value_metrics(prior, env, task, episodes, seed, frames, progress) -> dict:
-    values = [v for _, v in _expert_values(prior, env, task, episodes, seed, frames, progress)]
+    def half(done: int, total: int) -> None:  # the expert episodes are the first half of the work
+        progress(done, 2 * total)
+
+    values = [v for _, v in _expert_values(prior, env, task, episodes, seed, frames, half)]
+    noisy = _noisy_values(prior, env, task, episodes, seed, frames, progress)
+    failed = [(v, r) for won, v, r in noisy if not won]
     return {"value_spearman": _mean([_spearman(v, np.arange(len(v)) / (len(v) - 1)) for v in values]),
             "value_goal_above_start": _mean([v[-1] > v[0] for v in values]),
             "value_start": _mean([v[0] for v in values]), "value_goal": _mean([v[-1] for v in values]),
-            "value_episodes": len(values)}  # fmt: skip
+            "value_episodes": len(values),
+            # from step 1: a reset has no reward of its own
+            "value_noisy_spearman": _mean([_spearman(v[1:], r[1:]) for _, v, r in noisy if len(v) >= 4]),
+            "value_failed_spearman": _mean([_spearman(v[1:], r[1:]) for v, r in failed]),
+            "value_failed_episodes": len(failed)}  # fmt: skip
 
 
 def _success_metrics(prior, env, task, episodes, seed, frames, progress) -> dict:
