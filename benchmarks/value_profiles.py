@@ -36,7 +36,8 @@ def split_name(stem: str) -> tuple[str, str]:
 def draw(folder: Path) -> Path:
     files = sorted(folder.glob("*.csv"))
     if not files:
-        raise SystemExit(f"error: no profile CSV in '{folder}' (priorzoo priors profile ... --out {folder}/TASK-VALUE.csv)")
+        raise SystemExit(f"error: no profile CSV in '{folder}' "
+                         f"(priorzoo priors profile ... --out {folder}/TASK-VALUE.csv)")  # fmt: skip
     profiles: dict[str, dict[str, pd.DataFrame]] = {}
     for f in files:
         task, value = split_name(f.stem)

@@ -75,8 +75,8 @@ def run_progress(settings: ProgressSettings, stop_after: int | None = None, prog
               f"{settings.scale:g} regresses the fraction of the video left, 1 - t/T (reads pixels only: no "
               f"state, action or reward); phi = the paper's downsample model ({settings.size} size: "
               f"{settings.channels} planes) + Linear -> {settings.embed_dim}, trained on {fitted.summary}. ",
-        quality=f"Quality: evaluate_prior along {settings.eval_episodes} scripted-expert episodes per task, and as many "
-                "noisy-expert ones (value_noisy_spearman: Spearman with the env's dense reward, a privileged "
+        quality=f"Quality: evaluate_prior along {settings.eval_episodes} scripted-expert episodes per task, and as "
+                "many noisy-expert ones (value_noisy_spearman: Spearman with the env's dense reward, a privileged "
                 "yardstick; value_failed_spearman: the same on those that fail). Metrics: mean_* = evaluate_prior "
                 "averaged over the tasks; val_spearman / train_spearman = value against progress on the held-out / "
                 "training videos (priorzoo/distill/progress.py).",

@@ -23,10 +23,11 @@ value   Evaluated along scripted-expert episodes, each cut at its first success 
         V(goal-reaching frame) > V(start frame); `value_start` / `value_goal`: mean values there;
         `value_episodes`: how many successful expert episodes were used. Then along N noisy-expert
         episodes (the expert's action + Gaussian noise of std NOISY_STD, the distillation data's,
-        so many fail), where no t/T exists: `value_noisy_spearman`, Spearman between the value and
-        Meta-World's own dense reward (hand-designed and privileged: a yardstick here, never a
-        prior) over all of them from their first step, each cut at its first success; `value_failed_spearman`, the same
-        over those that never succeed, `value_failed_episodes` how many.
+        so some fail), where no t/T exists: `value_noisy_spearman`, Spearman between the value
+        and Meta-World's own dense reward (hand-designed and privileged: a yardstick here, never
+        a prior) over all of them from their first step, each cut at its first success;
+        `value_failed_spearman`, the same over those that never succeed; `value_failed_episodes`,
+        how many.
 success Compared with the environment's per-step ground truth on every observation (resets
         included) of N scripted-expert and N uniform-random-action episodes. Per source
         (`expert_`, `random_`) and pooled (no prefix): `frames`, `positives`, `negatives`,
@@ -74,7 +75,8 @@ SUCCESS_COLUMNS = [
     f"{src}{name}" for src in ("", "expert_", "random_") for name in ("fp_rate", "fn_rate", *_COUNTS)
 ]
 COLUMNS = BASE_COLUMNS + POLICY_COLUMNS + VALUE_COLUMNS + SUCCESS_COLUMNS + ["wall_s"]
-INT_COLUMNS = {"episodes", "seed", "steps", "value_episodes", "value_failed_episodes", *(c for c in SUCCESS_COLUMNS if "rate" not in c)}
+INT_COLUMNS = {"episodes", "seed", "steps", "value_episodes", "value_failed_episodes",
+               *(c for c in SUCCESS_COLUMNS if "rate" not in c)}
 KIND_COLUMNS = {"policy": POLICY_COLUMNS, "value": VALUE_COLUMNS, "success": SUCCESS_COLUMNS}
 
 
