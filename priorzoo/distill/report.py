@@ -25,7 +25,7 @@ HEADLINE = {
                    "threshold"),
     "vip-indomain": ("mean_value_spearman", "mean_value_goal_above_start", "val_spearman", "val_spearman_untrained"),
 }
-HEADLINE["progress"] = HEADLINE["vip-indomain"]
+HEADLINE["progress"] = (*HEADLINE["vip-indomain"], "mean_value_noisy_spearman", "mean_value_failed_spearman")
 
 
 def learned_checkpoints(root: Path) -> dict[str, tuple[Path, dict]]:
