@@ -280,7 +280,7 @@ def test_publish_puts_a_policy_prior_acting_alone_into_its_card(tmp_path, monkey
         filmed.append((spec, task, seed))
         frames = np.random.default_rng(0).integers(0, 255, (5, 3, 84, 84), dtype=np.uint8)
         obs = {"state": np.zeros((5, 39), np.float32), "success": np.array([0, 0, 0, 1, 1], np.float32), "frame": frames}
-        return Episode(obs, np.zeros((4, 4), np.float32))
+        return Episode(obs, np.zeros((4, 4), np.float32), np.zeros(5))
 
     uploads = []
 
