@@ -85,6 +85,15 @@ def existing_dir(path: Path, what: str) -> Path:
     return path
 
 
+def existing_file(path: Path, what: str) -> Path:
+    path = Path(path)
+    if not path.exists():
+        raise UsageError(f"{what} '{path}' not found")
+    if not path.is_file():
+        raise UsageError(f"{what} '{path}' is a directory; expected a file")
+    return path
+
+
 def writable_file(path: Path, what: str) -> Path:
     """A file this command will (re)write: not a directory, in a directory it can write to."""
     path = Path(path)

@@ -360,12 +360,12 @@ def export_oracle_cmd(
     critic and their calibration, ~1 MB, without the optimiser state and replay of the run."""
     from priorzoo.trained import export_oracle
 
+    if (span_like is None) != (quality is None) or (span_like is not None and span is not None):
+        raise UsageError("--span-like SPEC goes with --quality CSV (and no --span); --quality only with --span-like")
     if span_like is not None:
         from priorzoo.priors.quality import value_span
         from priorzoo.trained import read_oracle_task
 
-        if span is not None or quality is None:
-            raise UsageError("--span-like SPEC needs --quality CSV, and no --span")
         span = value_span(quality, span_like, read_oracle_task(run))
     print(f"oracle: {export_oracle(run, out, span).parent}")
 

@@ -105,19 +105,33 @@ def calibration(agent: Agent, run_dir: Path) -> tuple[float, float]:
     return float(low), float(max(high, low + 1e-6))
 
 
-def export_oracle(source: Path, out: Path, span: float | None = None) -> Path:
-    """Write the compact oracle of a state run directory, or of an exported oracle, into `out`
-    (see the module docstring); with `span`, calibrated to rise by it along expert episodes."""
-    from safetensors.torch import save_file
-
+def load_oracle(source: Path) -> tuple[TrainConfig, Agent, float, float]:
+    """(config, agent, low, high) of a state run directory (calibrated on its replay) or of an
+    exported oracle (its stored calibration)."""
     source = Path(source)
     if (source / ORACLE_META).is_file():
         cfg, agent, (low, high) = load_exported(source)
     else:
         cfg, agent = load_agent(source)
-        if cfg.obs != "state":
-            raise UsageError(f"an oracle value needs a run trained with --obs state; '{source}' used {cfg.obs}")
+        low = high = None
+    if cfg.obs != "state":
+        raise UsageError(f"an oracle value needs a run trained with --obs state; '{source}' used {cfg.obs}")
+    if low is None:
         low, high = calibration(agent, source)
+    return cfg, agent, low, high
+
+
+def rescaled(q: np.ndarray, low: float, high: float, scale: float) -> np.ndarray:
+    """Raw min-Q values mapped to [0, scale]: `low` to 0, `high` to scale, clipped."""
+    return scale * np.clip((q - low) / (high - low), 0.0, 1.0)
+
+
+def export_oracle(source: Path, out: Path, span: float | None = None) -> Path:
+    """Write the compact oracle of a state run directory, or of an exported oracle, into `out`
+    (see the module docstring); with `span`, calibrated to rise by it along expert episodes."""
+    from safetensors.torch import save_file
+
+    cfg, agent, low, high = load_oracle(source)
     meta = {"task": cfg.task, "low": low, "high": high, "calibration_episodes": CALIBRATION_EPISODES,
             "source": str(source)}  # fmt: skip
     if span is not None:
@@ -139,7 +153,7 @@ def span_calibration(agent: Agent, task: str, low: float, high: float, span: flo
     q = np.array([min_q(agent, s[[0, -1]]) for s in expert_states(task)])  # (episodes, 2): start, goal
 
     def rise(top: float) -> float:
-        v = ORACLE_SCALE * np.clip((q - low) / (top - low), 0.0, 1.0)
+        v = rescaled(q, low, top, ORACLE_SCALE)
         return float(np.mean(v[:, 1] - v[:, 0]))
 
     own = rise(high)
@@ -194,18 +208,13 @@ def load_exported(source: Path) -> tuple[TrainConfig, Agent, tuple[float, float]
 class OracleValue(ValuePrior):
     def __init__(self, task: Task, seed: int, scale: float, source: Path) -> None:
         super().__init__(task, seed)
-        exported = (Path(source) / ORACLE_META).is_file()
-        cfg, self.agent, *bounds = load_exported(Path(source)) if exported else load_agent(source)
-        if cfg.obs != "state":
-            raise UsageError(f"oracle value needs a run trained with --obs state; '{source}' used {cfg.obs}")
+        cfg, self.agent, self.low, self.high = load_oracle(source)
         if cfg.task != task.name:
             raise UsageError(f"oracle value from '{source}' was trained on {cfg.task}, not {task.name}")
-        self.low, self.high = bounds[0] if exported else calibration(self.agent, source)
         self.scale = scale
 
     def raw(self, states: np.ndarray) -> np.ndarray:
         return min_q(self.agent, np.asarray(states, np.float32))
 
     def __call__(self, obs: Obs) -> np.ndarray:
-        q = self.raw(obs["state"])
-        return (self.scale * np.clip((q - self.low) / (self.high - self.low), 0.0, 1.0)).astype(np.float32)
+        return rescaled(self.raw(obs["state"]), self.low, self.high, self.scale).astype(np.float32)

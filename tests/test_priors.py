@@ -268,3 +268,9 @@ def test_an_oracle_exported_at_a_span_rises_by_it(tmp_path):
     assert_cli_usage_error(run_cli_here("export-oracle", str(source), "--out", str(tmp_path / "no"), "--span-like",
                                         "value=nosuch", "--quality", str(tmp_path / "q.csv")),
                            "value=nosuch", "value=learned")  # fmt: skip
+    assert_cli_usage_error(run_cli_here("export-oracle", str(source), "--out", str(tmp_path / "no"), "--span-like",
+                                        "value=learned", "--quality", str(tmp_path / "none.csv")),
+                           "quality table", "none.csv", "not found")  # fmt: skip
+    assert_cli_usage_error(run_cli_here("export-oracle", str(source), "--out", str(tmp_path / "no"), "--quality",
+                                        str(tmp_path / "q.csv")), "--quality only with --span-like")  # fmt: skip
+    assert not (tmp_path / "no").exists()

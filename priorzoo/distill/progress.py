@@ -34,6 +34,9 @@ from priorzoo.distill.training import random_shift
 from priorzoo.nets import GoalEmbedding
 from priorzoo.priors.quality import VALUE_COLUMNS
 
+# the card's quality: the VIP card's four columns and the noisy / failed-episode Spearman
+CARD_COLUMNS = (*VALUE_COLUMNS[:4], "value_noisy_spearman", "value_failed_spearman")
+
 
 class ProgressBatches:
     """(frames, goal index, remaining progress) per batch: the batch's frames, then the distinct
@@ -42,10 +45,10 @@ class ProgressBatches:
     def __init__(self, videos: list[np.ndarray], shift: int) -> None:
         self.frames = np.concatenate(videos)
         lengths = np.array([len(v) for v in videos])
-        self.video_of = np.repeat(np.arange(len(videos)), lengths)
-        self.goal_of = (np.cumsum(lengths) - 1)[self.video_of]  # each video's last frame
+        video_of = np.repeat(np.arange(len(videos)), lengths)
+        self.goal_of = (np.cumsum(lengths) - 1)[video_of]  # each video's last frame
         t = np.concatenate([np.arange(n) for n in lengths])
-        self.remaining = (1.0 - t / (lengths[self.video_of] - 1)).astype(np.float32)
+        self.remaining = (1.0 - t / (lengths[video_of] - 1)).astype(np.float32)
         self.size, self.shift = len(self.frames), shift
 
     def batch(self, indices: np.ndarray, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
@@ -80,4 +83,4 @@ def run_progress(settings: ProgressSettings, stop_after: int | None = None, prog
                 "yardstick; value_failed_spearman: the same on those that fail). Metrics: mean_* = evaluate_prior "
                 "averaged over the tasks; val_spearman / train_spearman = value against progress on the held-out / "
                 "training videos (priorzoo/distill/progress.py).",
-        batch=" frames (+ their goals)", columns=(*VALUE_COLUMNS[:4], *VALUE_COLUMNS[5:7])), progress)  # fmt: skip
+        batch=" frames (+ their goals)", columns=CARD_COLUMNS), progress)  # fmt: skip

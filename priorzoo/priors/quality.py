@@ -54,7 +54,7 @@ import numpy as np
 import pandas as pd
 from scipy.stats import spearmanr
 
-from priorzoo.checks import check_range
+from priorzoo.checks import check_range, existing_file
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
 from priorzoo.priors.base import Prior
@@ -205,8 +205,8 @@ def value_spans(path: str | Path) -> pd.DataFrame:
 
 
 def value_span(path: str | Path, spec: str, task: str) -> float:
-    """The span of value prior `spec` on `task` in the quality table at `path`."""
-    spans = value_spans(path)
+    """The span of value prior `spec` on `task` in the quality table at `path` (a file a user named)."""
+    spans = value_spans(existing_file(path, "quality table"))
     found = spans[(spans.value == spec) & (spans.task == task)].span
     if len(found) != 1 or not np.isfinite(found.iloc[0]):
         known = ", ".join(sorted(set(spans.value[spans.task == task]))) or "none"

@@ -241,7 +241,7 @@ def resolve_source(source: str) -> Path:
     """A local checkpoint path (file or folder), checked to exist and be readable; or a Hub source
     `hf:ORG/NAME[@REV]`, downloaded (or found in the Hugging Face cache) by priorzoo.sources,
     which records the commit it resolved to in `priorzoo.sources.RESOLVED_SOURCES[source]`."""
-    if source.startswith("hf:"):
+    if is_hub_source(source):
         return resolve_hub_source(source)[0]
     path = Path(source).expanduser()
     if not path.exists():
