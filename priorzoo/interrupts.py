@@ -1,5 +1,5 @@
-"""SIGINT as a request to stop cleanly: the first one asks, a second one quits at once; and the
-mark of the CLI commands whose work an interrupt does not lose."""
+"""SIGINT and SIGTERM as a request to stop cleanly: the first one asks, a second one quits at once;
+and the mark of the CLI commands whose work an interrupt does not lose."""
 
 from __future__ import annotations
 
@@ -12,25 +12,32 @@ P = ParamSpec("P")
 R = TypeVar("R")
 
 
-class Sigint:
-    """`with Sigint(note) as sigint:` ... `if sigint.asked:` stop where it is safe to. The first
-    SIGINT only sets `asked` (and prints `note`); a second raises KeyboardInterrupt at once.
+# SIGTERM too: what `kill PID`, a scheduler or a container's stop sends; a bench's workers get
+# no signal of their own from it, and without a handler they would train on as orphans
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    The handler is installed whatever SIGINT disposition the process inherited: a non-interactive
+
+class StopRequest:
+    """`with StopRequest(note) as stop:` ... `if stop.asked:` stop where it is safe to. The first
+    SIGINT or SIGTERM only sets `asked` (and prints `note`); a second raises KeyboardInterrupt at
+    once.
+
+    The handlers are installed whatever disposition the process inherited: a non-interactive
     shell starts its background jobs with SIGINT ignored, and `kill -INT PID` must still stop them
-    cleanly. The previous handler is back on exit. Main thread only (as `signal.signal` is)."""
+    cleanly. The previous handlers are back on exit. Main thread only (as `signal.signal` is)."""
 
     def __init__(self, note: str | None = None) -> None:
         self.note, self.asked = note, False
 
-    def __enter__(self) -> Sigint:
-        self._old = signal.signal(signal.SIGINT, self._on_sigint)
+    def __enter__(self) -> StopRequest:
+        self._old = {s: signal.signal(s, self._on_signal) for s in STOP_SIGNALS}
         return self
 
     def __exit__(self, *exc) -> None:
-        signal.signal(signal.SIGINT, self._old)
+        for s, old in self._old.items():
+            signal.signal(s, old)
 
-    def _on_sigint(self, signum, frame) -> None:
+    def _on_signal(self, signum, frame) -> None:
         if self.asked:
             raise KeyboardInterrupt
         self.asked = True

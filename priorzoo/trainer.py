@@ -29,7 +29,7 @@ from priorzoo.config import TrainConfig, check_device
 from priorzoo.envs import ACTION_DIM, STATE_DIM, MetaWorldEnv, Step
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write, write_csv
-from priorzoo.interrupts import Sigint
+from priorzoo.interrupts import StopRequest
 from priorzoo.locks import DirLock
 from priorzoo.methods import get_method
 from priorzoo.priors import PriorSet, needs_of
@@ -282,7 +282,7 @@ class Trainer:
     def _train(self) -> list[list[dict]]:
         bars = [Progress(m.cfg.frames, m.c.frame, self.show_progress, self.bar, m.label) for m in self.members]
         c, stopped = self.lead, False
-        with Sigint("interrupt: finishing this episode, then checkpointing (Ctrl-C again to quit now)") as sigint:
+        with StopRequest("interrupt: finishing this episode, then checkpointing (Ctrl-C again to quit now)") as stop_request:
             try:
                 while True:
                     if c.frame >= c.evals * self.cfg.eval_every_frames or c.frame >= self.cfg.frames:
@@ -290,7 +290,7 @@ class Trainer:
                             for bar, row in zip(bars, self.evaluate()):
                                 bar.eval(row)
                         self.checkpoint()
-                    stopped = sigint.asked or self._stop_requested()
+                    stopped = stop_request.asked or self._stop_requested()
                     if c.frame >= self.cfg.frames or stopped:
                         break
                     start, frame0 = time.perf_counter(), c.frame

@@ -871,11 +871,13 @@ def test_ctrl_c_stops_the_bench_and_starts_no_queued_run(suites, tmp_path):
     assert all(is_finished(r, r.directory(out)) for r in expand(load_suite(str(suites["tiny"])), "cpu"))
 
 
-@pytest.mark.parametrize("executor", ["local", "ray"])
-def test_sigint_to_the_bench_process_alone_stops_its_worker(executor, suites, tmp_path):
-    """`kill -INT PID` of the bench (a scheduler, a script) reaches no worker (a Ray worker is in
-    no process group of ours at all): the bench tells them, and the training run checkpoints
-    after its episode instead of running to its end. The bench is started as a shell starts a
+@pytest.mark.parametrize(("executor", "signum"),
+                         [("local", signal.SIGINT), ("ray", signal.SIGINT), ("local", signal.SIGTERM)])
+def test_a_signal_to_the_bench_process_alone_stops_its_worker(executor, signum, suites, tmp_path):
+    """`kill -INT PID` or `kill PID` (SIGTERM) of the bench (a scheduler, a script) reaches no
+    worker (a Ray worker is in no process group of ours at all): the bench tells them, and the
+    training run checkpoints after its episode instead of running to its end, where a worker left
+    to itself would train on as an orphan. The bench is started as a shell starts a
     background job, with SIGINT ignored: it still stops. It is pinned to one core, as a second
     bench beside another is (`taskset`): with --workers 1 one run trains at a time, also on Ray
     (which counts every core of the machine)."""
@@ -898,7 +900,7 @@ def test_sigint_to_the_bench_process_alone_stops_its_worker(executor, suites, tm
         while not any(last_eval_frame(d) > 0 for d in run_dirs(out)):
             assert proc.poll() is None and time.time() < deadline, proc.stderr.read()[-2000:] if proc.poll() else "too slow"
             time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         _, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:

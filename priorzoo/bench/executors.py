@@ -25,7 +25,7 @@ from priorzoo.checkpoint import checkpoints_change
 from priorzoo.checks import writable_dir
 from priorzoo.config import check_device
 from priorzoo.errors import UsageError, unknown
-from priorzoo.interrupts import Sigint
+from priorzoo.interrupts import StopRequest
 from priorzoo.locks import DirLock
 from priorzoo.machine import usable_cpus
 from priorzoo.priors.registry import checkpoint_spec, local_checkpoint
@@ -292,12 +292,12 @@ def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "loca
         return 0
     for text, sha in pins.items():
         log(f"{text} -> commit {sha} (the runs this bench starts load it; a resumed run keeps its own)")
-    with BenchMonitor(todo, root, live, log) as monitor, Sigint() as sigint:
+    with BenchMonitor(todo, root, live, log) as monitor, StopRequest() as stop_request:
         if executor == "slurm":
-            return _run_slurm(groups, runs, root, workers, slurm, monitor, pins, tuple(loggers), sigint)
+            return _run_slurm(groups, runs, root, workers, slurm, monitor, pins, tuple(loggers), stop_request)
         if executor == "ray":
-            return _run_ray(groups, runs, root, workers, address, monitor, pins, tuple(loggers), sigint, chosen)
-        return _run_local(groups, runs, root, workers, monitor, pins, tuple(loggers), sigint, devices)
+            return _run_ray(groups, runs, root, workers, address, monitor, pins, tuple(loggers), stop_request, chosen)
+        return _run_local(groups, runs, root, workers, monitor, pins, tuple(loggers), stop_request, devices)
 
 
 def _stop_workers(root: Path, monitor: BenchMonitor) -> None:
@@ -330,7 +330,7 @@ class _Tally:
             self.monitor.log(f"[{self.done}/{self.todo}] {line}  ({time.time() - self.start:.0f}s)")
 
 
-def _run_local(groups, runs, root, workers, monitor, pins, loggers, sigint, devices: list[str]) -> int:
+def _run_local(groups, runs, root, workers, monitor, pins, loggers, stop_request, devices: list[str]) -> int:
     """One process per worker, each on its own device for life (MuJoCo makes its EGL display
     once per process), handed its next group when it is done with one."""
     tally = _Tally(sum(map(len, groups)), runs, root, monitor)
@@ -349,7 +349,7 @@ def _run_local(groups, runs, root, workers, monitor, pins, loggers, sigint, devi
             give(worker)
         try:
             while pending:
-                if sigint.asked:
+                if stop_request.asked:
                     raise KeyboardInterrupt
                 finished, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
                 monitor.poll()
@@ -376,7 +376,7 @@ def ray_runtime_env() -> dict:
                          "PYTHONPATH": f"{checkout}{os.pathsep}${{PYTHONPATH}}"}}  # fmt: skip
 
 
-def _run_ray(groups, runs, root, workers, address, monitor, pins, loggers, sigint, device: torch.device) -> int:
+def _run_ray(groups, runs, root, workers, address, monitor, pins, loggers, stop_request, device: torch.device) -> int:
     try:
         import ray
     except ImportError:
@@ -392,7 +392,7 @@ def _run_ray(groups, runs, root, workers, address, monitor, pins, loggers, sigin
     pending = {remote.remote(g, root, threads, pins, os.getcwd(), loggers, device.type): g for g in groups}
     tally = _Tally(sum(map(len, groups)), runs, root, monitor)
     while pending:
-        if sigint.asked:  # Ray's workers are not in our process group: only the stop file tells them
+        if stop_request.asked:  # Ray's workers are not in our process group: only the stop file tells them
             _stop_workers(root, monitor)
             ray.wait(list(pending), num_returns=len(pending))  # each checkpoints, or returns unstarted
             write_results(root, runs)
@@ -420,7 +420,7 @@ def _requeueing():
     return RequeuedGroup()
 
 
-def _run_slurm(groups, runs, root, workers, slurm: SlurmOptions, monitor, pins, loggers, sigint) -> int:
+def _run_slurm(groups, runs, root, workers, slurm: SlurmOptions, monitor, pins, loggers, stop_request) -> int:
     import submitit
 
     executor = submitit.AutoExecutor(folder=root / SLURM_LOGS, cluster=slurm.cluster)
@@ -436,7 +436,7 @@ def _run_slurm(groups, runs, root, workers, slurm: SlurmOptions, monitor, pins, 
     pending = dict(zip(jobs, groups))
     tally = _Tally(sum(map(len, groups)), runs, root, monitor)
     while pending:
-        if sigint.asked:  # array tasks run under SLURM, in no process group of ours: the stop file tells them
+        if stop_request.asked:  # array tasks run under SLURM, in no process group of ours: the stop file tells them
             _stop_workers(root, monitor)
             for job in pending:
                 if job.state == "PENDING":  # not started: it would only find the stop file
