@@ -56,6 +56,18 @@ def bounded(low: float | None = None, high: float | None = None, above: bool = F
     return callback
 
 
+def one_of(*choices: str) -> Callable:
+    """A typer option callback that accepts only `choices` (None passes)."""
+
+    def callback(param: typer.CallbackParam, value):
+        if value is not None and value not in choices:
+            name = param.opts[0] if param.opts else param.name
+            raise UsageError(f"{name} {value!r} is not known; accepted: {', '.join(choices)}")
+        return value
+
+    return callback
+
+
 SEED = bounded(0, SEED_MAX)  # the callback of every --seed option
 POSITIVE = bounded(1)  # counts: frames, episodes, epochs, workers, ...
 NON_NEGATIVE = bounded(0)

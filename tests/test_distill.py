@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -155,6 +156,36 @@ def test_policy_success_vip_load_through_the_registry(tiny_data, tiny_idm, tmp_p
     (policy / "config.json").write_text(json.dumps({**config, "arch": {**config["arch"], "channels": 16}}))
     with pytest.raises(UsageError, match="does not match its architecture"):
         build_prior(f"policy=distilled@{policy}", task, seed=0)
+
+
+def test_policy_on_recorded_actions_of_successful_videos(tiny_data, tmp_path):
+    """The pipeline's upper bound: the videos' own actions as labels (no IDM read), and only the
+    videos that succeed; a folder whose videos have no actions is refused in one line."""
+    import cv2
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_data, data)
+    failed = data / TASKS[0] / "noisy-0000.npz"  # this copy's first video fails
+    with np.load(failed) as f:
+        record = dict(f)
+    np.savez_compressed(failed, **{**record, "success": np.zeros_like(record["success"])})
+    succeeded = [ep for ep in load_episodes(data, sources=("noisy",)) if ep.success.max() > 0.5]
+    assert 0 < len(succeeded) < 2 * len(TASKS)
+    out = run_policy(PolicySettings(videos=data, idm=tmp_path / "no-idm-read", out=tmp_path / "pol",
+                                    work=tmp_path / "w", labels="true", successful_only=True, eval_episodes=0,
+                                    **TINY), progress=False)  # fmt: skip
+    config = read_config(out)
+    assert config["training"]["videos"] == len(succeeded) and config["training"]["labels"] == "true"
+    about = config["description"]
+    assert "that reach success, labelled with their recorded actions" in about and "upper bound" in about
+    assert "distill idm" not in config["train_command"] and "label_mse" not in config["metrics"]
+    frames = tmp_path / "videos" / TASKS[0] / "v0"
+    frames.mkdir(parents=True)
+    for i, frame in enumerate(succeeded[0].frames[:3]):
+        cv2.imwrite(str(frames / f"{i:03d}.png"), frame.transpose(1, 2, 0)[..., ::-1])
+    with pytest.raises(UsageError, match="--labels true: 1 videos in .* have no recorded actions"):
+        run_policy(PolicySettings(videos=tmp_path / "videos", out=tmp_path / "pol2", work=tmp_path / "w2",
+                                  labels="true", eval_episodes=0, **TINY), progress=False)  # fmt: skip
 
 
 def synthetic_episodes(n: int, steps: int, seed: int, lag: int = 0) -> list[EpisodeRecord]:
@@ -474,6 +505,8 @@ def _changed(f, tmp: Path):
         return {"size": "small", "device": "cpu"}[f.name]
     if f.name == "sources":
         return ("random",)
+    if f.name == "labels":
+        return "true"
     if isinstance(default, bool):
         return not default
     if isinstance(default, int):

@@ -28,6 +28,7 @@ from priorzoo.distill.pipeline import Card, chain, ship_trained, train_network
 from priorzoo.distill.settings import PolicySettings
 from priorzoo.distill.training import FrameBatches, predict
 from priorzoo.distill.videos import Video, load_videos, video_tasks
+from priorzoo.errors import UsageError
 from priorzoo.nets import TaskConditioned
 from priorzoo.priors.quality import POLICY_COLUMNS
 
@@ -52,15 +53,22 @@ def run_policy(settings: PolicySettings, stop_after: int | None = None, progress
     settings.check_paths()
     videos = load_videos(settings.videos)
     tasks = video_tasks(videos)
-    idm, idm_config = load_idm(settings.idm)
-    idm.to(check_device(settings.device))  # labelling runs where training does
-    if progress:
-        print(f"[policy] labelling {len(videos)} videos ({sum(len(v.frames) for v in videos)} frames) "
-              f"with the IDM {settings.idm}", file=sys.stderr, flush=True)  # fmt: skip
-    labels = [label_actions(idm, v.frames) for v in videos]
+    if settings.successful_only:  # a demonstration that fails teaches its failure
+        videos = [v for v in videos if v.success is None or v.success.max() > 0.5]
+    if settings.labels == "true":
+        labels, labeller, commands = _recorded_actions(videos, settings.videos), "their recorded actions", []
+    else:
+        idm, idm_config = load_idm(settings.idm)
+        idm.to(check_device(settings.device))  # labelling runs where training does
+        if progress:
+            print(f"[policy] labelling {len(videos)} videos ({sum(len(v.frames) for v in videos)} frames) "
+                  f"with the IDM {settings.idm}", file=sys.stderr, flush=True)  # fmt: skip
+        labels = [label_actions(idm, v.frames) for v in videos]
+        labeller = f"pseudo-actions by the inverse dynamics model {settings.idm}"
+        commands = [idm_config["train_command"]]
     known = [i for i, v in enumerate(videos) if v.actions is not None]
     metrics = {}
-    if known:
+    if known and settings.labels == "idm":
         metrics.update(action_errors(np.concatenate([labels[i] for i in known]),
                                      np.concatenate([videos[i].actions for i in known]), "label_"))  # fmt: skip
     index = {id(v): i for i, v in enumerate(videos)}
@@ -84,14 +92,17 @@ def run_policy(settings: PolicySettings, stop_after: int | None = None, progress
     metrics["train_loss"] = result.epoch_losses[-1]
     source = (f"the noisy-expert episodes of {settings.videos} (noise std {read_manifest(settings.videos)['noise']:g})"
               if (Path(settings.videos) / MANIFEST).is_file() else f"the videos in {settings.videos}")  # fmt: skip
+    if settings.successful_only:
+        source += " that reach success"
     return ship_trained("policy", settings, model, result, Card(
-        "policy", "distilled", arch, tasks, chain(idm_config["train_command"], _videos_command(settings.videos)),
+        "policy", "distilled", arch, tasks, chain(*commands, _videos_command(settings.videos)),
         metrics,
         about="Distilled policy prior M_pi(o | T) (the paper's appendix A.3 architecture at "
               f"{settings.size} size: {settings.channels} planes, one-hot of {len(tasks)} tasks): one 84x84 RGB "
-              f"frame -> an action. Data: {len(videos)} videos, {source}, labelled with pseudo-actions by "
-              f"the inverse dynamics model {settings.idm}"
-              + (f" (label MSE {metrics['label_mse']:.4f} against the true actions)" if known else "")
+              f"frame -> an action. Data: {len(videos)} videos, {source}, labelled with {labeller}"
+              + (f" (label MSE {metrics['label_mse']:.4f} against the true actions)" if "label_mse" in metrics else "")
+              + (" (the pipeline's upper bound, for diagnosis: no pseudo-actions, so not distilled from videos)"
+                 if settings.labels == "true" else "")
               + f"; {len(train)} videos ({data.size} frames) train, {len(val)} held out. ",
         quality=f"Quality: evaluate_prior with {settings.eval_episodes} episodes per task (success alone, "
                 "distance to the scripted expert's action). Metrics: mean_* = evaluate_prior averaged over the "
@@ -99,6 +110,14 @@ def run_policy(settings: PolicySettings, stop_after: int | None = None, progress
                 "the policy on held-out videos against the pseudo-labels / the true actions "
                 "(priorzoo/distill/policy.py).",
         training={"videos": len(videos), "train_frames": data.size}, columns=POLICY_COLUMNS[:4]), progress)  # fmt: skip
+
+
+def _recorded_actions(videos: list[Video], folder: Path) -> list[np.ndarray]:
+    missing = [v for v in videos if v.actions is None]
+    if missing:
+        raise UsageError(f"--labels true: {len(missing)} videos in {folder} have no recorded actions "
+                         f"(e.g. {missing[0].task}); accepted: a data directory of `priorzoo distill data`")
+    return [v.actions.astype(np.float32) for v in videos]
 
 
 def _videos_command(videos: Path) -> str:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from priorzoo.checks import NON_NEGATIVE, POSITIVE, SEED, bounded, writable_dir, writable_file
+from priorzoo.checks import NON_NEGATIVE, POSITIVE, SEED, bounded, one_of, writable_dir, writable_file
 from priorzoo.errors import UsageError
 from priorzoo.paths import SHIPPED_IN_CHECKOUT
 
@@ -166,6 +166,13 @@ class IDMSettings(TrainSettings):
 class PolicySettings(PriorSettings):
     videos: Path = field(metadata=VIDEOS)
     idm: Path = field(default=SHIPPED_IN_CHECKOUT / "idm-keypoints-cpu", metadata=option("IDM checkpoint folder"))
+    labels: str = field(default="idm", metadata=option(
+        "idm: the IDM's pseudo-actions (the paper's); true: the videos' recorded actions, the pipeline's "
+        "upper bound for diagnosis (a data directory's videos have them), not a distilled prior",
+        one_of("idm", "true"), default="idm"))
+    successful_only: bool = field(default=False, metadata=option(
+        "train on the videos that reach the task's success only (a data directory's success flags; "
+        "a folder of videos made elsewhere counts as successful)"))
     out: Path = redefault(TrainSettings, "out", SHIPPED_IN_CHECKOUT / "distilled-cpu")
     epochs: int = redefault(TrainSettings, "epochs", 300)  # Table 1
     lr: float = redefault(TrainSettings, "lr", 5e-4)  # Table 1
