@@ -18,6 +18,12 @@ keypoint tracker's error.
     python benchmarks/idm_ceiling.py                       # the paper's 8 tasks, windows 2-8
     python benchmarks/idm_ceiling.py --view                # and the single camera's read-out
     python benchmarks/idm_ceiling.py --tasks hammer --episodes 16 --windows 2,6
+    python benchmarks/idm_ceiling.py --state-noise --episodes 16   # how exact a per-frame estimate must be
+
+`--state-noise` asks what an IDM that estimated the state from each frame would need: the same
+read-out (the displacements and the positions themselves, since the gripper's action is a
+position target), with independent Gaussian noise on the gripper opening alone, then on the hand
+position alone, at each frame.
 """
 
 from __future__ import annotations
@@ -103,6 +109,32 @@ def print_view(train: list, test: list, chance: np.ndarray, window: int, size: i
             print(ratio_row(f"{label}, 2D | {noise:g}", read_out(train, test, window, key, noise, rng) / chance))
 
 
+def print_state_noise(train: list, test: list, chance: np.ndarray, windows: list[int], seed: int) -> None:
+    rng = np.random.default_rng(seed)
+
+    def features(eps: list, window: int, dims: list[int], noise: float) -> np.ndarray:
+        rows = []
+        for e in eps:
+            state = e["state"].copy()
+            state[:, dims] += rng.normal(0, noise, state[:, dims].shape)
+            at = state[window_indices(len(state) - 1, window)]
+            rows.append(np.hstack([window_features(state, window), at.reshape(len(at), -1)]))
+        return np.vstack(rows)
+
+    print("\nper-frame state estimates: the read-out of the state's displacements and positions, with "
+          "independent noise on one part of the state (gripper opening: 0.28-1, clipped at 1; hand: metres)")
+    print(f"| window | noise on | noise std | {' | '.join(DIMS)} |")
+    print("|---|---|---|" + "---|" * len(DIMS))
+    for window in windows:
+        for dims, label, noises in (([3], "gripper opening", (0, 0.005, 0.01, 0.02)),
+                                    ([0, 1, 2], "hand xyz", (0.001, 0.002, 0.004))):  # fmt: skip
+            for noise in noises:
+                w, *_ = np.linalg.lstsq(features(train, window, dims, noise), np.vstack([e["action"] for e in train]),
+                                        rcond=None)  # fmt: skip
+                err = ((features(test, window, dims, noise) @ w - np.vstack([e["action"] for e in test])) ** 2).mean(0)
+                print(ratio_row(f"{window} | {label} | {noise:g}", err / chance))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tasks", default=",".join(PAPER_TASKS))
@@ -113,6 +145,7 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=84, help="--view: frame size in pixels")
     parser.add_argument("--view-window", type=int, default=6, help="--view: IDM window, in frames")
     parser.add_argument("--noise", default="0,0.1,0.3,1", help="--view: keypoint noise levels, in pixels")
+    parser.add_argument("--state-noise", action="store_true", help="also read out noisy per-frame state estimates")
     args = parser.parse_args()
     train, test = [], []
     for task in args.tasks.split(","):
@@ -132,6 +165,8 @@ def main() -> None:
         frames = "o_t, o_t+1" if window == 2 else f"o_t-{window // 2 - 1} .. o_t+{window // 2}"
         print(ratio_row(f"{window} | {frames}", ratio))
     print("chance MSE per dimension: " + ", ".join(f"{d} {c:.3f}" for d, c in zip(DIMS, chance)))
+    if args.state_noise:
+        print_state_noise(train, test, chance, [6, 8], args.seed)
     if args.view:
         print_view(train, test, chance, args.view_window, args.size, [float(n) for n in args.noise.split(",")],
                    args.seed)  # fmt: skip
