@@ -179,6 +179,13 @@ def test_policy_on_recorded_actions_of_successful_videos(tiny_data, tmp_path):
     about = config["description"]
     assert "that reach success, labelled with their recorded actions" in about and "upper bound" in about
     assert "distill idm" not in config["train_command"] and "label_mse" not in config["metrics"]
+    for episode in data.glob("*/noisy-*.npz"):  # none succeeds now: refused in one line
+        with np.load(episode) as f:
+            record = dict(f)
+        np.savez_compressed(episode, **{**record, "success": np.zeros_like(record["success"])})
+    with pytest.raises(UsageError, match=r"--successful-only: none of the \d+ videos in .* reaches success"):
+        run_policy(PolicySettings(videos=data, out=tmp_path / "pol0", work=tmp_path / "w0", labels="true",
+                                  successful_only=True, eval_episodes=0, **TINY), progress=False)  # fmt: skip
     frames = tmp_path / "videos" / TASKS[0] / "v0"
     frames.mkdir(parents=True)
     for i, frame in enumerate(succeeded[0].frames[:3]):

@@ -7,7 +7,9 @@ o_t, one-hot(T) -> a_t by regression (MSE, tanh output). Videos are a folder fro
 (priorzoo.distill.videos) or the noisy-expert episodes of a data directory; for the latter the
 true actions are known, so the pseudo-labels' own error is reported (`label_mse`), and the
 policy's error against the true actions (`val_true_mse`) beside its error against the labels it
-learned (`val_label_mse`).
+learned (`val_label_mse`). Two diagnostic switches: `--labels true` trains on those true actions
+instead (the pipeline's upper bound: what the learner reaches with perfect labels), and
+`--successful-only` keeps the videos that reach success.
 """
 
 from __future__ import annotations
@@ -54,7 +56,11 @@ def run_policy(settings: PolicySettings, stop_after: int | None = None, progress
     videos = load_videos(settings.videos)
     tasks = video_tasks(videos)
     if settings.successful_only:  # a demonstration that fails teaches its failure
-        videos = [v for v in videos if v.success is None or v.success.max() > 0.5]
+        kept = [v for v in videos if v.success is None or v.success.max() > 0.5]
+        if not kept:
+            raise UsageError(f"--successful-only: none of the {len(videos)} videos in {settings.videos} reaches "
+                             "success; accepted: videos of which some succeed")  # fmt: skip
+        videos = kept
     if settings.labels == "true":
         labels, labeller, commands = _recorded_actions(videos, settings.videos), "their recorded actions", []
     else:
