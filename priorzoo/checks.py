@@ -12,7 +12,7 @@ from pathlib import Path
 
 import typer
 
-from priorzoo.errors import UsageError
+from priorzoo.errors import UsageError, unknown
 
 SEED_MAX = 2**32 - 1  # Meta-World and numpy seed with an unsigned 32-bit integer
 
@@ -61,8 +61,7 @@ def one_of(*choices: str) -> Callable:
 
     def callback(param: typer.CallbackParam, value):
         if value is not None and value not in choices:
-            name = param.opts[0] if param.opts else param.name
-            raise UsageError(f"{name} {value!r} is not known; accepted: {', '.join(choices)}")
+            raise unknown(param.opts[0] if param.opts else param.name, value, choices)
         return value
 
     return callback

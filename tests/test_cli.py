@@ -101,7 +101,7 @@ BAD_INPUT = [
     (("distill", "idm", "--out", "{file}/idm"), ("cannot write to checkpoint folder",)),
     (("distill", "vip", "--gamma", "0"), ("--gamma 0", "0 to 1 (excluding 0)")),
     (("distill", "policy", "--threads", "0"), ("--threads 0", ">= 1")),
-    (("distill", "policy", "--labels", "oracle"), ("--labels 'oracle' is not known", "accepted: idm, true")),
+    (("distill", "policy", "--labels", "oracle"), ("unknown --labels 'oracle'", "accepted: idm, true")),
     (("publish", "{file}", "--repo", "org/name"), ("is a file; expected a directory",)),
     (("pull", "org/name", "--out", "{file}/pulled"), ("cannot write to --out folder",)),
     (("figures", "{tmp}/missing.csv"), ("no results file",)),
