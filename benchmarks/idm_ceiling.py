@@ -121,6 +121,7 @@ def print_state_noise(train: list, test: list, chance: np.ndarray, windows: list
             rows.append(np.hstack([window_features(state, window), at.reshape(len(at), -1)]))
         return np.vstack(rows)
 
+    actions = np.vstack([e["action"] for e in train]), np.vstack([e["action"] for e in test])
     print("\nper-frame state estimates: the read-out of the state's displacements and positions, with "
           "independent noise on one part of the state (gripper opening: 0.28-1, clipped at 1; hand: metres)")
     print(f"| window | noise on | noise std | {' | '.join(DIMS)} |")
@@ -129,9 +130,8 @@ def print_state_noise(train: list, test: list, chance: np.ndarray, windows: list
         for dims, label, noises in (([3], "gripper opening", (0, 0.005, 0.01, 0.02)),
                                     ([0, 1, 2], "hand xyz", (0.001, 0.002, 0.004))):  # fmt: skip
             for noise in noises:
-                w, *_ = np.linalg.lstsq(features(train, window, dims, noise), np.vstack([e["action"] for e in train]),
-                                        rcond=None)  # fmt: skip
-                err = ((features(test, window, dims, noise) @ w - np.vstack([e["action"] for e in test])) ** 2).mean(0)
+                w, *_ = np.linalg.lstsq(features(train, window, dims, noise), actions[0], rcond=None)
+                err = ((features(test, window, dims, noise) @ w - actions[1]) ** 2).mean(0)
                 print(ratio_row(f"{window} | {label} | {noise:g}", err / chance))
 
 

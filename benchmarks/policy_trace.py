@@ -24,11 +24,12 @@ from priorzoo.tasks import get_task
 
 def trace(spec: str, task_name: str, episodes: int, every: int, seed: int) -> None:
     task, parsed = get_task(task_name), parse_spec(spec)
+    frames = "frame" in needs_of(parsed)
     with EnvCache(seed) as envs:
-        env = envs.get(task, render="frame" in needs_of(parsed))
+        env = envs.get(task, render=frames)
         prior, expert = build_prior(parsed, task, seed), build_prior("policy=expert", task, seed)
         for i in range(episodes):
-            ep = rollout(env, quality_seed(seed, i), lambda o: prior(o)[0], [prior, expert], "frame" in needs_of(parsed))
+            ep = rollout(env, quality_seed(seed, i), lambda o: prior(o)[0], [prior, expert], frames)
             s = ep.obs["state"]
             ref = np.clip(expert({"state": s[:-1], "success": ep.success[:-1]}), -1.0, 1.0)
             reach = np.linalg.norm(s[:-1, 0:3] - s[:-1, 4:7], axis=1)
