@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The reproduction at CPU scale, in the order that pays: FAC's CPU default against the paper's FAC
-# (reports/fac_cpu), then the paper's Figs. 5 and 6 (render-free priors: the fastest runs), 3 and 2,
-# then the claims table. Every step resumes: finished runs are skipped, unfinished ones continue
+# (reports/fac_cpu), then the paper's Figs. 5 and 6 (render-free priors: the fastest runs, then
+# their learned-value variants), 3 (the cpu preset's, then the paper's mechanisms only) and 2, then
+# the claims table. Every step resumes: finished runs are skipped, unfinished ones continue
 # from their last checkpoint, and a configuration two suites share is trained once (--reuse copies
 # it). Interrupt it at any time (Ctrl-C checkpoints) and run it again. It is long: tens of hours on
 # a 2-core machine (reports/throughput.md); on a cluster, see the README's `--executor ray`.
@@ -27,5 +28,7 @@ done
 pz bench fig5 --out reports/fig5 --reuse reports/fig6 --workers "$workers"
 pz bench fig6 --out reports/fig6 --reuse reports/fig5 --workers "$workers"
 pz bench fig3 --out reports/fig3 --reuse reports/fac_cpu --workers "$workers"
+# claims 4-6 on FAC of the paper's mechanisms only (preset `mechanisms`): one prior removed at a time
+pz bench fig3_mechanisms --out reports/fig3_mechanisms --workers "$workers"
 pz bench fig2 --out reports/fig2 --reuse reports/fac_cpu --reuse reports/fig3 --workers "$workers"
 pz claims

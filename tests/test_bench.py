@@ -110,8 +110,8 @@ def reference(suites, tmp_path_factory) -> Path:
 @pytest.mark.parametrize("scale", SCALES)
 def test_shipped_suite_expands(name, scale):
     suite = load_suite(name)
-    if scale not in suite.scales:  # a tuning suite chooses the state presets: cpu scale only
-        assert suite.tuning is not None and scale == "paper"
+    if scale not in suite.scales:  # cpu scale only: a tuning suite, or variants that all pin a state preset
+        assert scale == "paper" and (suite.tuning is not None or all(v.preset not in (None, "paper") for v in suite.variants))
         return
     sc = suite.scales[scale]
     runs = expand(suite, scale)
@@ -249,7 +249,7 @@ def test_task_substitution(tmp_path):
 
 
 # the committed benches: each run directory must be found again by the suite it names
-COMMITTED = ("fig2", "fig3", "fig5", "fig6", "fac_cpu", "fac_cpu/tuning")
+COMMITTED = ("fig2", "fig3", "fig5", "fig6", "fac_cpu", "fac_cpu/tuning", "tuning")
 
 
 def test_committed_runs_keep_their_run_ids():

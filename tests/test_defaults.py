@@ -23,7 +23,7 @@ TASK = "button-press-topdown"
 
 def test_defaults_are_the_shipped_learned_priors():
     specs = resolve_specs()
-    assert {k: s.name for k, s in specs.items()} == {"policy": "distilled", "value": "vip-indomain", "success": "env"}
+    assert {k: s.name for k, s in specs.items()} == {"policy": "distilled", "value": "progress", "success": "env"}
     assert make_config(TASK, obs="state").to_dict()["priors"] == {k: f"{k}={v}" for k, v in DEFAULT_SPECS.items()}
     assert PriorSet.needs(specs) == {"frame", "success"}  # a state agent's run renders for them
     for kind in ("policy", "value"):

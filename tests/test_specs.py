@@ -141,7 +141,7 @@ def test_resolve_specs_defaults():
     specs = resolve_specs()
     assert {k: str(s) for k, s in specs.items()} == {k: f"{k}={v}" for k, v in DEFAULT_SPECS.items()}
     assert str(specs["policy"]) == "policy=distilled"
-    assert str(specs["value"]) == "value=vip-indomain"
+    assert str(specs["value"]) == "value=progress"
     assert str(specs["success"]) == "success=env"
 
 

@@ -17,8 +17,11 @@ from priorzoo.tasks import Task
 
 # What a run uses for a kind the user does not name: the paper's full FAC, with the priors
 # learned by this repository's pipelines (shipped in priorzoo/shipped/) and, as in the paper's main
-# results, the environment's ground-truth success (`success=classifier` for the learned one).
-DEFAULT_SPECS = {"policy": "distilled", "value": "vip-indomain", "success": "env"}
+# results, the environment's ground-truth success (`success=classifier` for the learned one). The
+# value is the progress objective, not the paper's VIP: on frames alone it orders expert progress
+# at Spearman 0.99 against the in-domain VIP's 0.69 (reports/learned_priors/side_by_side.md);
+# the paper's objective is `value=vip-indomain` (or `value=vip@PATH`, the official weights).
+DEFAULT_SPECS = {"policy": "distilled", "value": "progress", "success": "env"}
 OUTPUT_KEYS = {"policy": "prior_action", "value": "prior_value", "success": "prior_success"}  # replay fields
 
 
