@@ -111,7 +111,8 @@ def reference(suites, tmp_path_factory) -> Path:
 def test_shipped_suite_expands(name, scale):
     suite = load_suite(name)
     if scale not in suite.scales:  # cpu scale only: a tuning suite, or variants that all pin a state preset
-        assert scale == "paper" and (suite.tuning is not None or all(v.preset not in (None, "paper") for v in suite.variants))
+        pinned = all(v.preset not in (None, "paper") for v in suite.variants)
+        assert scale == "paper" and (suite.tuning is not None or pinned)
         return
     sc = suite.scales[scale]
     runs = expand(suite, scale)

@@ -8,8 +8,9 @@ import pandas as pd
 from conftest import run_cli, with_state_priors
 
 from priorzoo.bench.claims import Better, Claim, Solves, claims_table, write_claims
-from priorzoo.bench.suite import run_directory
+from priorzoo.bench.suite import expand, load_suite, run_directory
 from priorzoo.config import make_config
+from priorzoo.methods import get_method
 
 FRAMES = [0, 500, 1000]
 
@@ -108,8 +109,6 @@ def test_the_differs_column_names_each_configuration_and_its_preset(tmp_path):
     assert differs.startswith("setup. tuned: preset `fac.cpu` (alpha 1, beta 1, + prior warm-up"), differs
     assert "baseline: preset `drqv2.cpu` (dense reward, lr 0.0001" in differs
     assert "own: fac, no preset (alpha 3, beta 1, + prior warm-up" in differs
-    from priorzoo.methods import get_method
-
     assert f"`fac.cpu`: {get_method('fac').presets['cpu']['about']}" in differs  # where it was chosen
     assert "chosen by `priorzoo tune tuning`" in get_method("fac").presets["cpu"]["about"]
 
@@ -193,8 +192,6 @@ def test_the_mechanisms_ablations_remove_one_prior_and_nothing_else():
     """Claims 4-6 are judged on fig3_mechanisms: each ablation's runs differ from FAC's only in the
     removed prior, and its FAC has no prior use beyond the paper's (no warm-up, gate or success
     imitation) that would go with that prior."""
-    from priorzoo.bench.suite import expand, load_suite
-
     runs = {(r.task, r.variant, r.seed): r.config for r in expand(load_suite("fig3_mechanisms"), "cpu")}
     removed = {"no policy prior": "policy", "no value prior": "value", "no success prior": "success"}
     # what goes with each prior: the policy prior's one mechanism is the beta term, which its
@@ -203,9 +200,9 @@ def test_the_mechanisms_ablations_remove_one_prior_and_nothing_else():
     assert {v for _, v, _ in runs} == {"FAC", *removed}
     for (task, variant, seed), cfg in runs.items():
         full = runs[(task, "FAC", seed)]
+        assert full.agent.beta == 1.0 and full.reward.source == "priors"
         assert not (cfg.agent.prior_warmup or cfg.agent.prior_gate or cfg.agent.success_bc), variant
         if variant in removed:
             kind = removed[variant]
             assert cfg.priors[kind].name == "none" and full.priors[kind].name != "none"
             assert [d.split(":")[0] for d in cfg.differences(full)] == goes_with[kind], (variant, task)
-    assert full.agent.beta == 1.0 and full.reward.source == "priors"
