@@ -50,7 +50,8 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
     group = group or (1 if on_gpu else GROUP_CPU)
     runs = expand(s, scale, tuple(priors), tasks, seeds, frames, obs, variants, video_every)
     out = Path(out) if out is not None else Path("runs") / "bench" / f"{s.name}-{scale}"
-    hw = f"{usable_cpus()} CPU cores, no GPU" if not torch.cuda.is_available() else \
+    cores = usable_cpus()
+    hw = f"{cores} CPU core{'s' if cores > 1 else ''}, no GPU" if not torch.cuda.is_available() else \
         f"GPU {torch.cuda.get_device_name()}{'' if on_gpu else ' (not used: --device cpu)'}"  # fmt: skip
     log(f"suite {s.name} ({s.description}); scale {scale} ({hw}); {len(runs)} runs -> {out}")
     if dry_run:
