@@ -4,6 +4,11 @@ DownsampleModel   84x84 image(s) -> C x 2 x 2: a stride-2 conv to C planes (42x4
                   stages of 2 residual blocks, each followed by an average pooling:
                   AvgPool(3, 2, pad 1) -> 21x21, AvgPool(5, 3, pad 1) -> 7x7, AvgPool(4, 3) -> 2x2.
                   The paper's size is C = 128 (a 512-d flattened output); `cpu` is C = 32.
+                  readout `keypoints` (not the paper's) also returns where each of the C planes
+                  of the 21x21 map after the second stage peaks: its spatial soft-argmax
+                  (x, y) in [-1, 1], with a learned temperature per plane (Levine et al.'s
+                  visuomotor policies): the 2x2 pooling keeps what is in the frame but little
+                  of where, which reaching and grasping need. 4C + 2C outputs.
 InverseDynamics   rho(o_t, o_{t+1}) -> a_t: both frames stacked on channels (6 x 84 x 84),
                   downsample, flatten, MLP 4C -> 64 -> 64 -> 4. `window` > 2 widens the input
                   to the frames o_{t-w/2+1} .. o_{t+w/2} around the transition (3w channels):
@@ -21,8 +26,9 @@ KeypointIDM       the same a_t, read from where the arm is: a locator finds the 
                   averages out part of the locator's frame-to-frame jitter, which the
                   displacements read.
 TaskConditioned   M(o | task): downsample one frame, flatten, concat the task one-hot,
-                  MLP 4C + n_tasks -> 64 -> 64 -> out. The distilled policy (out 4) and the
-                  success classifier (out 1, a logit) are this network.
+                  MLP 4C (6C with readout keypoints) + n_tasks -> 64 -> 64 -> out. The
+                  distilled policy (out 4) and the success classifier (out 1, a logit) are
+                  this network.
 GoalEmbedding     phi(o) for in-domain VIP: downsample, flatten, Linear -> D.
 
 Frames enter as uint8 (B, 3, H, W) pixels and are scaled to [0, 1] inside `forward`, so a prior
@@ -45,6 +51,7 @@ IMAGE_SIZE = 84  # the pooling arithmetic above gives 2x2 only from 84x84
 ACTION_DIM = 4
 HIDDEN = 64  # the appendix's MLP width
 SIZES = {"paper": 128, "cpu": 32, "small": 16}  # planes of the downsample model (or the keypoint locator)
+READOUTS = ("pool", "keypoints")  # the downsample model's output: the paper's pooling, or with soft-argmax positions
 NETWORKS = ("idm", "policy", "success", "vip")
 
 
@@ -52,6 +59,12 @@ def check_size(size: str) -> int:
     if size not in SIZES:
         raise UsageError(f"unknown size '{size}'; accepted: {', '.join(SIZES)}")
     return SIZES[size]
+
+
+def check_readout(readout: str) -> str:
+    if readout not in READOUTS:
+        raise UsageError(f"unknown readout '{readout}'; accepted: {', '.join(READOUTS)}")
+    return readout
 
 
 def check_window(window: int) -> int:
@@ -73,24 +86,41 @@ class ResidualBlock(nn.Module):
         return torch.relu(x + self.bn2(self.conv2(y)))
 
 
+def soft_argmax(maps: torch.Tensor, log_temperature: torch.Tensor) -> torch.Tensor:
+    """(B, C, H, W) maps -> (B, 2C): each plane's expected (x, y) in [-1, 1] under the softmax of
+    its values over the H x W cells, sharpened by exp(log_temperature) (C,)."""
+    b, c, h, w = maps.shape
+    weights = torch.softmax((maps * log_temperature.exp()[:, None, None]).flatten(2).float(), -1).view(b, c, h, w)
+    x = (weights.sum(2) * torch.linspace(-1, 1, w, device=maps.device)).sum(-1)
+    y = (weights.sum(3) * torch.linspace(-1, 1, h, device=maps.device)).sum(-1)
+    return torch.cat([x, y], 1)
+
+
 class DownsampleModel(nn.Module):
-    def __init__(self, in_channels: int, channels: int) -> None:
+    def __init__(self, in_channels: int, channels: int, readout: str = "pool") -> None:
         super().__init__()
         self.conv = nn.Conv2d(in_channels, channels, 3, stride=2, padding=1, bias=False)
         self.bn = nn.BatchNorm2d(channels)
         self.stages = nn.ModuleList(nn.Sequential(ResidualBlock(channels), ResidualBlock(channels)) for _ in range(3))
         self.pools = nn.ModuleList([nn.AvgPool2d(3, 2, 1), nn.AvgPool2d(5, 3, 1), nn.AvgPool2d(4, 3)])
-        self.out_dim = channels * 2 * 2
+        self.readout = check_readout(readout)
+        if readout == "keypoints":  # only then: the paper's checkpoints keep their exact keys
+            self.log_temperature = nn.Parameter(torch.zeros(channels))
+        self.out_dim = channels * 2 * 2 + (2 * channels if readout == "keypoints" else 0)
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        """(B, in_channels, 84, 84) uint8 or float pixels in [0, 255] -> (B, 4C)."""
+        """(B, in_channels, 84, 84) uint8 or float pixels in [0, 255] -> (B, out_dim)."""
         if frames.shape[-2:] != (IMAGE_SIZE, IMAGE_SIZE):
             raise ValueError(f"the downsample model takes {IMAGE_SIZE}x{IMAGE_SIZE} images, "
                              f"got {tuple(frames.shape[-2:])}")
         x = torch.relu(self.bn(self.conv(frames.float() / 255.0)))
-        for stage, pool in zip(self.stages, self.pools):
-            x = pool(stage(x))
-        return x.flatten(1)
+        points = []
+        for i, (stage, pool) in enumerate(zip(self.stages, self.pools)):
+            x = stage(x)
+            if i == 1 and self.readout == "keypoints":  # the 21x21 map
+                points.append(soft_argmax(x, self.log_temperature))
+            x = pool(x)
+        return torch.cat([x.flatten(1), *points], 1)
 
 
 def mlp_head(in_dim: int, out_dim: int) -> nn.Sequential:
@@ -202,10 +232,10 @@ class KeypointIDM(nn.Module):
 
 
 class TaskConditioned(nn.Module):
-    def __init__(self, channels: int, n_tasks: int, out_dim: int) -> None:
+    def __init__(self, channels: int, n_tasks: int, out_dim: int, readout: str = "pool") -> None:
         super().__init__()
         self.n_tasks = n_tasks
-        self.downsample = DownsampleModel(3, channels)
+        self.downsample = DownsampleModel(3, channels, readout)
         self.head = mlp_head(self.downsample.out_dim + n_tasks, out_dim)
 
     def forward(self, frames: torch.Tensor, task_ids: torch.Tensor) -> torch.Tensor:
@@ -236,7 +266,8 @@ def build_network(arch: dict) -> nn.Module:
         return InverseDynamics(channels, int(arch.get("window", 2)))  # checkpoints before windows: 2
     if network == "vip":
         return GoalEmbedding(channels, int(arch["embed_dim"]))
-    return TaskConditioned(channels, int(arch["n_tasks"]), ACTION_DIM if network == "policy" else 1)
+    return TaskConditioned(channels, int(arch["n_tasks"]), ACTION_DIM if network == "policy" else 1,
+                           check_readout(arch.get("readout", "pool")))  # fmt: skip
 
 
 def network_of(config: dict) -> nn.Module:

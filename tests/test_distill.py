@@ -38,7 +38,15 @@ from priorzoo.distill.success import SuccessSettings, choose_threshold, error_ra
 from priorzoo.distill.training import FitSettings, fit, predict
 from priorzoo.distill.videos import load_videos
 from priorzoo.errors import UsageError
-from priorzoo.nets import GoalEmbedding, InverseDynamics, KeypointIDM, build_network, shifted_views
+from priorzoo.nets import (
+    DownsampleModel,
+    GoalEmbedding,
+    InverseDynamics,
+    KeypointIDM,
+    build_network,
+    shifted_views,
+    soft_argmax,
+)
 from priorzoo.paths import SHIPPED_DIR
 from priorzoo.priors import build_prior
 from priorzoo.tasks import get_task
@@ -173,11 +181,16 @@ def test_policy_on_recorded_actions_of_successful_videos(tiny_data, tmp_path):
     assert 0 < len(succeeded) < 2 * len(TASKS)
     out = run_policy(PolicySettings(videos=data, idm=tmp_path / "no-idm-read", out=tmp_path / "pol",
                                     work=tmp_path / "w", labels="true", successful_only=True, eval_episodes=0,
-                                    **TINY), progress=False)  # fmt: skip
+                                    readout="keypoints", **TINY), progress=False)  # fmt: skip
     config = read_config(out)
     assert config["training"]["videos"] == len(succeeded) and config["training"]["labels"] == "true"
     about = config["description"]
     assert "that reach success, labelled with their recorded actions" in about and "upper bound" in about
+    # the soft-argmax readout is in the arch, so the prior is rebuilt with it (weights loaded strictly)
+    assert config["arch"]["readout"] == "keypoints" and "soft-argmax" in about
+    prior = build_prior(f"policy=distilled@{out}", get_task(TASKS[0]), seed=0)
+    assert prior.net.downsample.readout == "keypoints"
+    assert prior.outputs({"frame": succeeded[0].frames[:2]}).shape == (2, 4)  # channels_last inference too
     assert "distill idm" not in config["train_command"] and "label_mse" not in config["metrics"]
     for episode in data.glob("*/noisy-*.npz"):  # none succeeds now: refused in one line
         with np.load(episode) as f:
@@ -193,6 +206,28 @@ def test_policy_on_recorded_actions_of_successful_videos(tiny_data, tmp_path):
     with pytest.raises(UsageError, match="--labels true: 1 videos in .* have no recorded actions"):
         run_policy(PolicySettings(videos=tmp_path / "videos", out=tmp_path / "pol2", work=tmp_path / "w2",
                                   labels="true", eval_episodes=0, **TINY), progress=False)  # fmt: skip
+
+
+def test_soft_argmax_returns_where_each_plane_peaks():
+    maps = torch.zeros(2, 3, 21, 21)
+    peaks = [[(0, 0), (20, 10), (5, 15)], [(10, 10), (20, 20), (0, 20)]]  # (column, row) per plane
+    for b, planes in enumerate(peaks):
+        for c, (col, row) in enumerate(planes):
+            maps[b, c, row, col] = 1.0
+    points = soft_argmax(maps, torch.full((3,), 4.0)).view(2, 2, 3)  # (B, x | y, C); temperature e^4: sharp
+    expected = torch.tensor(peaks, dtype=torch.float32) / 10 - 1  # cells 0..20 -> [-1, 1]
+    assert torch.allclose(points.transpose(1, 2), expected, atol=0.02)
+    flat = soft_argmax(torch.zeros(1, 2, 21, 21), torch.zeros(2))
+    assert torch.allclose(flat, torch.zeros(1, 4), atol=1e-6)  # a flat map: the centre
+
+
+def test_the_paper_readout_keeps_its_keys_and_the_keypoint_readout_adds_positions():
+    pool, keypoints = DownsampleModel(3, 8), DownsampleModel(3, 8, "keypoints")
+    assert set(keypoints.state_dict()) - set(pool.state_dict()) == {"log_temperature"}
+    frames = torch.randint(0, 256, (2, 3, 84, 84), dtype=torch.uint8)
+    assert pool(frames).shape == (2, 32) and keypoints(frames).shape == (2, 48) == (2, keypoints.out_dim)
+    with pytest.raises(UsageError, match="unknown readout 'max'; accepted: pool, keypoints"):
+        DownsampleModel(3, 8, "max")
 
 
 def synthetic_episodes(n: int, steps: int, seed: int, lag: int = 0) -> list[EpisodeRecord]:
@@ -512,8 +547,8 @@ def _changed(f, tmp: Path):
         return {"size": "small", "device": "cpu"}[f.name]
     if f.name == "sources":
         return ("random",)
-    if f.name == "labels":
-        return "true"
+    if f.name in ("labels", "readout"):
+        return {"labels": "true", "readout": "keypoints"}[f.name]
     if isinstance(default, bool):
         return not default
     if isinstance(default, int):

@@ -80,13 +80,14 @@ def run_policy(settings: PolicySettings, stop_after: int | None = None, progress
     index = {id(v): i for i, v in enumerate(videos)}
     train, val = split_episodes(videos, settings.val_fraction)
     arch = {"network": "policy", "channels": settings.channels, "size": settings.size, "n_tasks": len(tasks),
-            "image_size": 84, "output": "tanh"}  # fmt: skip
+            "image_size": 84, "output": "tanh",
+            **({"readout": settings.readout} if settings.readout != "pool" else {})}  # fmt: skip
     data = samples(train, [labels[index[id(v)]] for v in train], tasks, settings.shift)
     fingerprint = {"arch": arch, "tasks": tasks, "shift": settings.shift,
                    "labels": hashlib.sha1(data.targets.tobytes()).hexdigest()}  # fmt: skip
-    model, result = train_network(settings, partial(TaskConditioned, settings.channels, len(tasks), 4), data,
-                                  policy_loss, label="policy", fingerprint=fingerprint, stop_after=stop_after,
-                                  progress=progress)  # fmt: skip
+    build = partial(TaskConditioned, settings.channels, len(tasks), 4, settings.readout)
+    model, result = train_network(settings, build, data, policy_loss, label="policy", fingerprint=fingerprint,
+                                  stop_after=stop_after, progress=progress)  # fmt: skip
     if not result.finished:
         return None
     if val:
@@ -104,7 +105,9 @@ def run_policy(settings: PolicySettings, stop_after: int | None = None, progress
         "policy", "distilled", arch, tasks, chain(*commands, _videos_command(settings.videos)),
         metrics,
         about="Distilled policy prior M_pi(o | T) (the paper's appendix A.3 architecture at "
-              f"{settings.size} size: {settings.channels} planes, one-hot of {len(tasks)} tasks): one 84x84 RGB "
+              f"{settings.size} size: {settings.channels} planes, one-hot of {len(tasks)} tasks"
+              + ("; with each plane's soft-argmax position in the 21x21 map beside the pooling (readout keypoints)"
+                 if settings.readout == "keypoints" else "") + "): one 84x84 RGB "
               f"frame -> an action. Data: {len(videos)} videos, {source}, labelled with {labeller}"
               + (f" (label MSE {metrics['label_mse']:.4f} against the true actions)" if "label_mse" in metrics else "")
               + (" (the pipeline's upper bound, for diagnosis: no pseudo-actions, so not distilled from videos)"

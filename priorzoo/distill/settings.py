@@ -52,6 +52,12 @@ def _window(value: int | None) -> int | None:
     return value if value is None else check_window(value)
 
 
+def _readout(value: str | None) -> str | None:
+    from priorzoo.nets import check_readout  # imports torch: only for a --readout given
+
+    return value if value is None else check_readout(value)
+
+
 def _sources(text: str) -> tuple[str, ...]:
     return tuple(s.strip() for s in text.split(","))
 
@@ -173,6 +179,9 @@ class PolicySettings(PriorSettings):
     successful_only: bool = field(default=False, metadata=option(
         "train on the videos that reach the task's success only (a data directory's success flags; "
         "a folder of videos made elsewhere counts as successful)"))
+    readout: str = field(default="pool", metadata=option(
+        "pool: the paper's 2x2 average pooling; keypoints: also where each plane of the 21x21 map peaks "
+        "(a spatial soft-argmax)", _readout))
     out: Path = redefault(TrainSettings, "out", SHIPPED_IN_CHECKOUT / "distilled-cpu")
     epochs: int = redefault(TrainSettings, "epochs", 300)  # Table 1
     lr: float = redefault(TrainSettings, "lr", 5e-4)  # Table 1
