@@ -44,8 +44,9 @@ def label_table(data: Path, task_name: str, videos: int, idm) -> dict[float, flo
     corr = np.corrcoef(clean[:, 3], labels[:, 3])[0, 1]
     print(f"  gripper label on the clean command: slope {slope:.2f}, correlation {corr:.2f}")
     means = {}
-    for value in np.unique(np.round(clean[:, 3], 2)):
-        at = np.round(clean[:, 3], 2) == value
+    commands = np.round(clean[:, 3], 2)
+    for value in np.unique(commands):
+        at = commands == value
         means[float(value)] = float(labels[at, 3].mean())
         print(f"  clean gripper {value:+.2f} ({at.mean():.0%} of steps): label mean {labels[at, 3].mean():+.2f} "
               f"(std {labels[at, 3].std():.2f}), executed mean {executed[at, 3].mean():+.2f}")  # fmt: skip
@@ -86,7 +87,8 @@ def main() -> None:
         overall = lambda a: means["overall"]  # noqa: E731
         for name, gripper in (("the expert's own", lambda a: a), ("the labels' mean per command", by_value),
                               (f"the labels' overall mean ({means['overall']:+.2f})", overall)):  # fmt: skip
-            print(f"  expert with gripper = {name}: success {expert_success(task, gripper, args.episodes, args.seed):.2f}")
+            success = expert_success(task, gripper, args.episodes, args.seed)
+            print(f"  expert with gripper = {name}: success {success:.2f}")
 
 
 if __name__ == "__main__":

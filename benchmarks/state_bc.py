@@ -6,16 +6,18 @@ Trains an MLP (39 -> 256 -> 256 -> 4, tanh; inputs standardised) by regression o
 actions of a data directory's noisy-expert videos of one task that succeed, 80% of them (the
 same kind of split as `priorzoo distill policy`, whole videos), and runs it alone on the quality
 meter's episodes. `--idm PATH` also trains it on that IDM's pseudo-actions of the same videos:
-what the labels cost when perception is perfect. Beside the image learner's numbers on the same videos (`distill policy --labels
-true --successful-only`, reports/learned_priors/policy_diagnosis.md), it says whether the videos
-hold enough to learn the task when perception is perfect: if the state learner succeeds where the
-image learner does not, the image learner is what to improve, not the data. The state is
-privileged: a diagnosis, never a prior.
+what the labels cost when perception is perfect. Beside the image learner's numbers on the same
+videos (`distill policy --labels true --successful-only`, reports/learned_priors/
+policy_diagnosis.md), it says whether the videos hold enough to learn the task when perception
+is perfect: if the state learner succeeds where the image learner does not, the image learner is
+what to improve, not the data. The state is privileged: a diagnosis, never a prior.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +29,8 @@ from priorzoo.priors.quality import EnvCache, quality_seed, rollout
 from priorzoo.tasks import get_task
 
 
-def clone(states: np.ndarray, actions: np.ndarray, epochs: int, seed: int) -> torch.nn.Module:
+def clone(states: np.ndarray, actions: np.ndarray, epochs: int, seed: int) -> Callable[[np.ndarray], torch.Tensor]:
+    """The trained MLP as a function of raw states (standardised inside)."""
     torch.manual_seed(seed)
     x, y = torch.from_numpy(states), torch.from_numpy(actions)
     mean, std = x.mean(0), x.std(0) + 1e-3
@@ -65,15 +68,15 @@ def main() -> None:
     print(f"{args.task}: {len(train)} successful videos ({len(states)} steps) to train, {len(held)} held out")
     with EnvCache(args.seed) as envs:
         env = envs.get(get_task(args.task), render=False)
-        for (name, actions), epochs in ((item, e) for item in labels.items() for e in args.epochs):
+        for (name, actions), epochs in itertools.product(labels.items(), args.epochs):
             policy = clone(states, actions, epochs, args.seed)
             with torch.no_grad():
                 err = np.concatenate([policy(ep.states[: ep.steps]).numpy() - ep.actions for ep in held])
                 success = np.mean([rollout(env, quality_seed(args.seed, i), lambda o: policy(o["state"]).numpy(),
                                            [], False).success.max() for i in range(args.episodes)])  # fmt: skip
             mse = " / ".join(f"{v:.2f}" for v in (err**2).mean(0))
-            print(f"  {name}, {epochs} epochs: held-out MSE to the true actions {'/'.join(DIMS)} {mse}; alone {success:.2f} "
-                  f"({args.episodes} episodes)")  # fmt: skip
+            print(f"  {name}, {epochs} epochs: held-out MSE to the true actions {'/'.join(DIMS)} {mse}; "
+                  f"alone {success:.2f} ({args.episodes} episodes)")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -267,7 +267,7 @@ def build_network(arch: dict) -> nn.Module:
     if network == "vip":
         return GoalEmbedding(channels, int(arch["embed_dim"]))
     return TaskConditioned(channels, int(arch["n_tasks"]), ACTION_DIM if network == "policy" else 1,
-                           check_readout(arch.get("readout", "pool")))  # fmt: skip
+                           arch.get("readout", "pool"))  # fmt: skip
 
 
 def network_of(config: dict) -> nn.Module:
