@@ -3,14 +3,17 @@
     python benchmarks/state_bc.py --data runs/distill/grasp2 --task bin-picking --epochs 16 100
 
 Trains an MLP (39 -> 256 -> 256 -> 4, tanh; inputs standardised) by regression on the true
-actions of a data directory's noisy-expert videos of one task that succeed, 80% of them (the
-same kind of split as `priorzoo distill policy`, whole videos), and runs it alone on the quality
-meter's episodes. `--idm PATH` also trains it on that IDM's pseudo-actions of the same videos:
-what the labels cost when perception is perfect. Beside the image learner's numbers on the same
-videos (`distill policy --labels true --successful-only`, reports/learned_priors/
+actions of the noisy-expert videos of one task that succeed, split as `priorzoo distill policy
+--successful-only` splits them (the last 20% held out, whole videos), and runs it alone on the
+quality meter's episodes. `--idm PATH` also trains it on that IDM's pseudo-actions of the same
+videos: what the labels cost when perception is perfect. Beside the image learner's numbers on
+the same videos (`distill policy --labels true --successful-only`, reports/learned_priors/
 policy_diagnosis.md), it says whether the videos hold enough to learn the task when perception
 is perfect: if the state learner succeeds where the image learner does not, the image learner is
-what to improve, not the data. The state is privileged: a diagnosis, never a prior.
+what to improve, not the data. `--mixed` splits the IDM's labels into arm and gripper, and tries
+a gripper read from the fingers' opening (the state's, and one read from where the IDM locates
+the arm, fitted on the IDM's own training data). The state is privileged: a diagnosis, never a
+prior.
 """
 
 from __future__ import annotations
@@ -23,8 +26,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from priorzoo.distill.data import load_episodes
-from priorzoo.distill.idm import DIMS, label_actions, load_idm
+from priorzoo.distill.data import load_episodes, split_episodes
+from priorzoo.distill.idm import DIMS, label_actions, load_idm, predict
+from priorzoo.distill.settings import IDMSettings, PolicySettings
+from priorzoo.envs import MetaWorldEnv
+from priorzoo.nets import IMAGE_SIZE, KeypointIDM
 from priorzoo.priors.quality import EnvCache, quality_seed, rollout
 from priorzoo.tasks import get_task
 
@@ -46,6 +52,49 @@ def clone(states: np.ndarray, actions: np.ndarray, epochs: int, seed: int) -> Ca
     return lambda s: net((torch.as_tensor(s) - mean) / std)
 
 
+OPENING = 3  # the state's finger opening: 1 fully open, as every episode starts; ~0.5 on an object
+CLOSED = 0.95  # below it the fingers count as closing or closed
+PADS = ("rightpad", "leftpad")
+THRESHOLDS = (0.95, 0.9, 0.85, 0.8, 0.75, 0.7)  # the estimated opening's, calibrated to the state's rule
+
+
+def gripper_from_opening(opening: np.ndarray, closed: float) -> np.ndarray:
+    """A gripper command read from the fingers alone, one per transition: close (+1) where the
+    fingers are closing or closed after it (opening below `closed`), open (-1) where they are
+    open. The fingers are speed-commanded (policy_diagnosis.md, section 5), so a held grasp shows
+    as closed fingers, not as motion."""
+    return np.where(opening[1:] < closed, 1.0, -1.0).astype(np.float32)
+
+
+def arm_features(idm: KeypointIDM, frames: np.ndarray, bodies: list[str]) -> np.ndarray:
+    """(T, 2K + 2): where the keypoint IDM locates the arm's K bodies in each frame, the image
+    distance between the finger pads, and a constant."""
+    points = predict(idm, frames, fn=idm.locate)
+    pads = np.linalg.norm(points[:, bodies.index(PADS[0])] - points[:, bodies.index(PADS[1])], axis=1)
+    ones = np.ones((len(points), 1))
+    return np.concatenate([points.reshape(len(points), -1) / IMAGE_SIZE, pads[:, None] / 10, ones], 1)  # ~unit scales
+
+
+def fit_opening(idm: KeypointIDM, data: Path, bodies: list[str], per_group: int = 3) -> tuple[np.ndarray, float]:
+    """A ridge read-out of the state's finger opening from the located arm, fitted on the IDM's
+    own training episodes (`per_group` per task and source of its training split: the states
+    that supervise the IDM), and the threshold on it that best reproduces the state's rule there."""
+    train, _ = split_episodes(load_episodes(data, ("noisy", "random")), IDMSettings.val_fraction)
+    groups: dict[tuple[str, str], list] = {}
+    for ep in train:
+        groups.setdefault((ep.task, ep.source), []).append(ep)
+    chosen = [ep for group in groups.values() for ep in group[:per_group]]
+    x = np.concatenate([arm_features(idm, ep.frames, bodies) for ep in chosen])
+    y = np.concatenate([ep.states[: len(ep.frames), OPENING] for ep in chosen])
+    weights = np.linalg.solve(x.T @ x + 1e-3 * np.eye(x.shape[1]), x.T @ y)
+    estimate = x @ weights
+    closed = max(THRESHOLDS, key=lambda t: np.mean((estimate < t) == (y < CLOSED)))
+    rms, agree = np.sqrt(np.mean((estimate - y) ** 2)), np.mean((estimate < closed) == (y < CLOSED))
+    print(f"opening read-out: fitted on {len(y)} frames of {len(chosen)} episodes of {data} (RMS {rms:.3f}); "
+          f"closed below {closed:g}, agreeing with the state's rule on {agree:.1%} of them")  # fmt: skip
+    return weights, closed
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", type=Path, required=True, help="a data directory of `priorzoo distill data`")
@@ -53,30 +102,57 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, nargs="+", default=[16, 100])
     parser.add_argument("--episodes", type=int, default=20, help="quality-meter episodes")
     parser.add_argument("--idm", type=Path, help="also train on this IDM's pseudo-actions")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--mixed", action="store_true",
+                        help="with a keypoint --idm, also its arm (x, y, z) or the true arm with another gripper: "
+                        "the true one, its own, or one read from the opening (the state's, or the located arm's)")  # fmt: skip
+    parser.add_argument("--opening-data", type=Path, default=Path("runs/distill/data8"),
+                        help="with --mixed: the IDM's training data, where the opening's read-out is fitted")  # fmt: skip
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0],
+                        help="the MLP's initialisation and batch order, one training each; the quality meter's "
+                        "episodes stay its own (seed 0)")  # fmt: skip
     args = parser.parse_args()
+    if args.mixed and not args.idm:
+        parser.error("--mixed needs --idm PATH (the IDM whose labels it splits)")
     torch.set_num_threads(1)
     videos = [ep for ep in load_episodes(args.data, ("noisy",)) if ep.task == args.task and ep.success.max() > 0.5]
-    order = np.random.default_rng(args.seed).permutation(len(videos))
-    cut = int(0.8 * len(videos))
-    train, held = [videos[i] for i in order[:cut]], [videos[i] for i in order[cut:]]
+    train, held = split_episodes(videos, PolicySettings.val_fraction)
     states = np.concatenate([ep.states[: ep.steps] for ep in train])
     labels = {"true actions": np.concatenate([ep.actions for ep in train])}
     if args.idm:
         idm, _ = load_idm(args.idm)
-        labels[f"pseudo-actions of {args.idm.name}"] = np.concatenate([label_actions(idm, ep.frames) for ep in train])
+        if args.mixed and not isinstance(idm, KeypointIDM):
+            parser.error(f"--mixed reads the finger pads a keypoint IDM locates; {args.idm} is not one")
+        pseudo = np.concatenate([label_actions(idm, ep.frames) for ep in train])
+        labels[f"pseudo-actions of {args.idm.name}"] = pseudo
+        if args.mixed:  # an arm's x, y, z with another source's gripper
+            true = labels["true actions"]
+            read = np.concatenate([gripper_from_opening(ep.states[: ep.steps + 1, OPENING], CLOSED)
+                                   for ep in train])[:, None]  # fmt: skip
+            bodies = MetaWorldEnv(get_task(args.task), seed=0).arm_bodies
+            weights, closed = fit_opening(idm, args.opening_data, bodies)
+            located = np.concatenate([gripper_from_opening(arm_features(idm, ep.frames, bodies) @ weights, closed)
+                                      for ep in train])[:, None]  # fmt: skip
+            for arm, gripper, name in ((pseudo, true, "its x, y, z + the true gripper"),
+                                       (true, pseudo, "the true x, y, z + its gripper"),
+                                       (true, read, "the true x, y, z + the gripper read from the true opening"),
+                                       (pseudo, read, "its x, y, z + the gripper read from the true opening"),
+                                       (pseudo, located, "its x, y, z + the gripper read from its located arm")):  # fmt: skip
+                labels[name] = np.concatenate([arm[:, :-1], gripper[:, -1:]], 1)
     print(f"{args.task}: {len(train)} successful videos ({len(states)} steps) to train, {len(held)} held out")
-    with EnvCache(args.seed) as envs:
+    with EnvCache(0) as envs:
         env = envs.get(get_task(args.task), render=False)
         for (name, actions), epochs in itertools.product(labels.items(), args.epochs):
-            policy = clone(states, actions, epochs, args.seed)
-            with torch.no_grad():
-                err = np.concatenate([policy(ep.states[: ep.steps]).numpy() - ep.actions for ep in held])
-                success = np.mean([rollout(env, quality_seed(args.seed, i), lambda o: policy(o["state"]).numpy(),
-                                           [], False).success.max() for i in range(args.episodes)])  # fmt: skip
-            mse = " / ".join(f"{v:.2f}" for v in (err**2).mean(0))
+            errors, successes = [], []
+            for seed in args.seeds:
+                policy = clone(states, actions, epochs, seed)
+                with torch.no_grad():
+                    errors.append(np.concatenate([policy(ep.states[: ep.steps]).numpy() - ep.actions for ep in held]))
+                    successes.append(np.mean([rollout(env, quality_seed(0, i), lambda o: policy(o["state"]).numpy(),
+                                                      [], False).success.max() for i in range(args.episodes)]))  # fmt: skip
+            mse = " / ".join(f"{v:.2f}" for v in (np.concatenate(errors) ** 2).mean(0))
+            each = " ".join(f"{v:.2f}" for v in successes)
             print(f"  {name}, {epochs} epochs: held-out MSE to the true actions {'/'.join(DIMS)} {mse}; "
-                  f"alone {success:.2f} ({args.episodes} episodes)")  # fmt: skip
+                  f"alone {np.mean(successes):.2f} ({args.episodes} episodes; seeds {each})")  # fmt: skip
 
 
 if __name__ == "__main__":
