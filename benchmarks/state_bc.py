@@ -95,6 +95,20 @@ def fit_opening(idm: KeypointIDM, data: Path, bodies: list[str], per_group: int 
     return weights, closed
 
 
+def disagreements(state: np.ndarray, located: np.ndarray, steps: list[int]) -> str:
+    """Where the gripper read from the located arm departs from the one read from the state's
+    opening, over videos of `steps` transitions each: closes before the first close the state
+    shows (the approach), opens after it."""
+    early = late = n_early = n_late = 0
+    for start, end in itertools.pairwise(np.cumsum([0, *steps])):
+        truth, read = state[start:end], located[start:end]
+        first = int(np.argmax(truth > 0)) if (truth > 0).any() else len(truth)
+        early, n_early = early + int(np.sum(read[:first] > 0)), n_early + first
+        late, n_late = late + int(np.sum(read[first:] < 0)), n_late + len(truth) - first
+    return (f"the located arm's gripper against the state's: closes on {early} of {n_early} steps before the first "
+            f"close ({early / max(n_early, 1):.1%}), opens on {late} of {n_late} after it ({late / max(n_late, 1):.1%})")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", type=Path, required=True, help="a data directory of `priorzoo distill data`")
@@ -132,6 +146,7 @@ def main() -> None:
             weights, closed = fit_opening(idm, args.opening_data, bodies)
             located = np.concatenate([gripper_from_opening(arm_features(idm, ep.frames, bodies) @ weights, closed)
                                       for ep in train])[:, None]  # fmt: skip
+            print(disagreements(read[:, 0], located[:, 0], [ep.steps for ep in train]))
             for arm, gripper, name in ((pseudo, true, "its x, y, z + the true gripper"),
                                        (true, pseudo, "the true x, y, z + its gripper"),
                                        (true, read, "the true x, y, z + the gripper read from the true opening"),
