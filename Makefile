@@ -8,7 +8,7 @@ demo: setup
 	.venv/bin/priorzoo bench --prior policy=discretized-50 --out runs/demo
 
 test: setup
-	MUJOCO_GL=egl .venv/bin/python -m pytest
+	MUJOCO_GL=egl .venv/bin/python -m pytest -n auto --durations=15  # one test process per core; the slowest listed
 
 lint: setup
 	.venv/bin/python -m ruff check priorzoo tests benchmarks scripts
