@@ -5,6 +5,7 @@ FACTS.md), and a tiny trained run directory reused by several tests."""
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -65,8 +66,22 @@ def run_cli(*args: str, timeout: float = 120, tiny: bool = False, env: dict | No
             ) -> subprocess.CompletedProcess:
     """`python -m priorzoo.cli ARGS` (or the tiny-hyperparameter wrapper around the same CLI)."""
     cmd = [sys.executable, str(TESTS / "_tiny_cli.py")] if tiny else [sys.executable, "-m", "priorzoo.cli"]
-    return subprocess.run(cmd + list(args), cwd=ROOT, env={**subprocess_env(), **(env or {})},
-                          capture_output=True, text=True, timeout=timeout)
+    return run_group(cmd + list(args), timeout, env={**subprocess_env(), **(env or {})})
+
+
+def run_group(cmd: list[str], timeout: float, env: dict | None = None) -> subprocess.CompletedProcess:
+    """subprocess.run(cmd, capture_output=True, text=True, timeout=...) in a process group of its
+    own, killed whole on a timeout: subprocess.run kills only its child, and a timed-out bench's
+    workers would go on training beside the next tests."""
+    with subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                          start_new_session=True) as proc:  # fmt: skip
+        try:
+            stdout, stderr = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+            raise
+    return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)
 
 
 def run_cli_here(*args: str) -> subprocess.CompletedProcess:

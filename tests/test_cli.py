@@ -3,8 +3,15 @@ in this process for the checks that come before any work)."""
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import pytest
-from conftest import assert_cli_usage_error, run_cli, run_cli_here
+from conftest import assert_cli_usage_error, run_cli, run_cli_here, run_group
 
 from priorzoo.priors import list_priors
 from priorzoo.tasks import PAPER_TASKS
@@ -240,3 +247,32 @@ def test_ctrl_c_says_whether_rerunning_resumes(command, target, resumes, monkeyp
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert exit_.value.code == 130 and line.startswith("interrupted"), line
     assert ("re-run the same command to resume" in line) == resumes, line
+
+
+def test_a_timed_out_command_leaves_no_process_behind(tmp_path):
+    """run_cli's runner kills a timed-out command's whole process group: a bench's workers (here
+    a grandchild) do not go on beside the next tests."""
+    pid_file = tmp_path / "grandchild"
+    parent = ("import subprocess, sys, time; "  # the grandchild holds no pipe of the runner's: nothing waits for it
+              "child = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(600)'], "
+              "stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL); "
+              f"open({str(pid_file)!r}, 'w').write(str(child.pid)); time.sleep(600)")  # fmt: skip
+    with pytest.raises(subprocess.TimeoutExpired):
+        run_group([sys.executable, "-c", parent], timeout=5)
+    grandchild = int(pid_file.read_text())
+    try:
+        deadline = time.time() + 10
+        while _alive(grandchild) and time.time() < deadline:  # SIGKILL is delivered, not awaited
+            time.sleep(0.1)
+        assert not _alive(grandchild), "the grandchild outlived its timed-out parent"
+    finally:
+        if _alive(grandchild):
+            os.kill(grandchild, signal.SIGKILL)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"  # a zombie has exited; only its parent's wait is missing
