@@ -12,8 +12,8 @@ policy_diagnosis.md), it says whether the videos hold enough to learn the task w
 is perfect: if the state learner succeeds where the image learner does not, the image learner is
 what to improve, not the data. `--mixed` splits the IDM's labels into arm and gripper, and tries
 a gripper read from the fingers' opening (the state's, and one read from where the IDM locates
-the arm, fitted on the IDM's own training data). The state is privileged: a diagnosis, never a
-prior.
+the arm, fitted on the IDM's own training data; with `--opening PATH`, also the one an opening
+reader reads, priorzoo.distill.opening). The state is privileged: a diagnosis, never a prior.
 """
 
 from __future__ import annotations
@@ -28,6 +28,16 @@ import torch
 
 from priorzoo.distill.data import load_episodes, split_episodes
 from priorzoo.distill.idm import DIMS, label_actions, load_idm, predict
+from priorzoo.distill.opening import (
+    CLOSED,
+    OPENING,
+    PADS,
+    calibrate,
+    gripper_from_opening,
+    label_with_opening,
+    load_opening,
+    rule_departures,
+)
 from priorzoo.distill.settings import IDMSettings, PolicySettings
 from priorzoo.envs import MetaWorldEnv
 from priorzoo.nets import IMAGE_SIZE, KeypointIDM
@@ -52,20 +62,6 @@ def clone(states: np.ndarray, actions: np.ndarray, epochs: int, seed: int) -> Ca
     return lambda s: net((torch.as_tensor(s) - mean) / std)
 
 
-OPENING = 3  # the state's finger opening: 1 fully open, as every episode starts; ~0.5 on an object
-CLOSED = 0.95  # below it the fingers count as closing or closed
-PADS = ("rightpad", "leftpad")
-THRESHOLDS = (0.95, 0.9, 0.85, 0.8, 0.75, 0.7)  # the estimated opening's, calibrated to the state's rule
-
-
-def gripper_from_opening(opening: np.ndarray, closed: float) -> np.ndarray:
-    """A gripper command read from the fingers alone, one per transition: close (+1) where the
-    fingers are closing or closed after it (opening below `closed`), open (-1) where they are
-    open. The fingers are speed-commanded (policy_diagnosis.md, section 5), so a held grasp shows
-    as closed fingers, not as motion."""
-    return np.where(opening[1:] < closed, 1.0, -1.0).astype(np.float32)
-
-
 def arm_features(idm: KeypointIDM, frames: np.ndarray, bodies: list[str]) -> np.ndarray:
     """(T, 2K + 2): where the keypoint IDM locates the arm's K bodies in each frame, the image
     distance between the finger pads, and a constant."""
@@ -88,25 +84,19 @@ def fit_opening(idm: KeypointIDM, data: Path, bodies: list[str], per_group: int 
     y = np.concatenate([ep.states[: len(ep.frames), OPENING] for ep in chosen])
     weights = np.linalg.solve(x.T @ x + 1e-3 * np.eye(x.shape[1]), x.T @ y)
     estimate = x @ weights
-    closed = max(THRESHOLDS, key=lambda t: np.mean((estimate < t) == (y < CLOSED)))
+    closed = calibrate(estimate, y)
     rms, agree = np.sqrt(np.mean((estimate - y) ** 2)), np.mean((estimate < closed) == (y < CLOSED))
     print(f"opening read-out: fitted on {len(y)} frames of {len(chosen)} episodes of {data} (RMS {rms:.3f}); "
           f"closed below {closed:g}, agreeing with the state's rule on {agree:.1%} of them")  # fmt: skip
     return weights, closed
 
 
-def disagreements(state: np.ndarray, located: np.ndarray, steps: list[int]) -> str:
-    """Where the gripper read from the located arm departs from the one read from the state's
-    opening, over videos of `steps` transitions each: closes before the first close the state
-    shows (the approach), opens after it."""
-    early = late = n_early = n_late = 0
-    for start, end in itertools.pairwise(np.cumsum([0, *steps])):
-        truth, read = state[start:end], located[start:end]
-        first = int(np.argmax(truth > 0)) if (truth > 0).any() else len(truth)
-        early, n_early = early + int(np.sum(read[:first] > 0)), n_early + first
-        late, n_late = late + int(np.sum(read[first:] < 0)), n_late + len(truth) - first
-    return (f"the located arm's gripper against the state's: closes on {early} of {n_early} steps before the first "
-            f"close ({early / max(n_early, 1):.1%}), opens on {late} of {n_late} after it ({late / max(n_late, 1):.1%})")  # fmt: skip
+def disagreements(state: np.ndarray, read: np.ndarray, steps: list[int], source: str) -> str:
+    """Where the gripper read from `source` departs from the one read from the state's opening."""
+    d = rule_departures(state, read, steps)
+    return (f"the gripper read from {source} against the state's: closes on {d['early']} of {d['approach']} steps "
+            f"before the first close ({d['early'] / max(d['approach'], 1):.1%}), opens on {d['late']} of "
+            f"{d['after']} after it ({d['late'] / max(d['after'], 1):.1%})")  # fmt: skip
 
 
 def main() -> None:
@@ -121,12 +111,16 @@ def main() -> None:
                         "the true one, its own, or one read from the opening (the state's, or the located arm's)")  # fmt: skip
     parser.add_argument("--opening-data", type=Path, default=Path("runs/distill/data8"),
                         help="with --mixed: the IDM's training data, where the opening's read-out is fitted")  # fmt: skip
+    parser.add_argument("--opening", type=Path,
+                        help="with --mixed: also the gripper this opening reader (priorzoo distill opening) reads")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0],
                         help="the MLP's initialisation and batch order, one training each; the quality meter's "
                         "episodes stay its own (seed 0)")  # fmt: skip
     args = parser.parse_args()
     if args.mixed and not args.idm:
         parser.error("--mixed needs --idm PATH (the IDM whose labels it splits)")
+    if args.opening and not args.mixed:
+        parser.error("--opening is a row of --mixed: give --mixed --idm PATH too")
     torch.set_num_threads(1)
     videos = [ep for ep in load_episodes(args.data, ("noisy",)) if ep.task == args.task and ep.success.max() > 0.5]
     train, held = split_episodes(videos, PolicySettings.val_fraction)
@@ -146,12 +140,19 @@ def main() -> None:
             weights, closed = fit_opening(idm, args.opening_data, bodies)
             located = np.concatenate([gripper_from_opening(arm_features(idm, ep.frames, bodies) @ weights, closed)
                                       for ep in train])[:, None]  # fmt: skip
-            print(disagreements(read[:, 0], located[:, 0], [ep.steps for ep in train]))
+            steps = [ep.steps for ep in train]
+            print(disagreements(read[:, 0], located[:, 0], steps, "its located arm (a linear read-out)"))
+            mixed = [(pseudo, located, "its x, y, z + the gripper read from its located arm")]
+            if args.opening:  # the reader's labels: the IDM's x, y, z and the rule's gripper on the read opening
+                reader, reader_config = load_opening(args.opening)
+                by_reader = np.concatenate([label_with_opening(idm, reader, reader_config, ep.frames) for ep in train])
+                print(disagreements(read[:, 0], by_reader[:, 3], steps, f"the opening {args.opening} reads"))
+                mixed.append((by_reader, by_reader, f"its x, y, z + the gripper of the opening {args.opening} reads"))
             for arm, gripper, name in ((pseudo, true, "its x, y, z + the true gripper"),
                                        (true, pseudo, "the true x, y, z + its gripper"),
                                        (true, read, "the true x, y, z + the gripper read from the true opening"),
                                        (pseudo, read, "its x, y, z + the gripper read from the true opening"),
-                                       (pseudo, located, "its x, y, z + the gripper read from its located arm")):  # fmt: skip
+                                       *mixed):  # fmt: skip
                 labels[name] = np.concatenate([arm[:, :-1], gripper[:, -1:]], 1)
     print(f"{args.task}: {len(train)} successful videos ({len(states)} steps) to train, {len(held)} held out")
     with EnvCache(0) as envs:

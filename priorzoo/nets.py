@@ -25,6 +25,12 @@ KeypointIDM       the same a_t, read from where the arm is: a locator finds the 
                   moved s px left, right, up and down (the moves cancel in the mean): it
                   averages out part of the locator's frame-to-frame jitter, which the
                   displacements read.
+OpeningReader     how open the Sawyer's fingers are, in [0, 1] (1: fully open, Meta-World's
+                  state[3]), from a CROP x CROP patch of one 84x84 frame around the finger
+                  pads (where a KeypointIDM locates them): conv-ReLU at full resolution (the
+                  pads span ~6 px open and ~1.5 px closed), two poolings, an MLP, a sigmoid.
+                  The gripper labeller beside the IDM (priorzoo.distill.opening): a held
+                  grasp shows as closed fingers, not as motion.
 TaskConditioned   M(o | task): downsample one frame, flatten, concat the task one-hot,
                   MLP 4C (6C with readout keypoints) + n_tasks -> 64 -> 64 -> out. The
                   distilled policy (out 4) and the success classifier (out 1, a logit) are
@@ -52,7 +58,8 @@ ACTION_DIM = 4
 HIDDEN = 64  # the appendix's MLP width
 SIZES = {"paper": 128, "cpu": 32, "small": 16}  # planes of the downsample model (or the keypoint locator)
 READOUTS = ("pool", "keypoints")  # the downsample model's output: the paper's pooling, or with soft-argmax positions
-NETWORKS = ("idm", "policy", "success", "vip")
+NETWORKS = ("idm", "policy", "success", "vip", "opening")
+CROP = 20  # px: the OpeningReader's patch around the finger pads (their midpoint, at 84x84)
 
 
 def check_size(size: str) -> int:
@@ -231,6 +238,22 @@ class KeypointIDM(nn.Module):
         return self.from_points(points.view(b, self.window, self.keypoints, 2))
 
 
+class OpeningReader(nn.Module):
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+
+        def conv(i: int, o: int) -> list[nn.Module]:
+            return [nn.Conv2d(i, o, 3, padding=1), nn.ReLU()]
+
+        self.trunk = nn.Sequential(*conv(3, channels), *conv(channels, channels), nn.MaxPool2d(2),
+                                   *conv(channels, channels), nn.MaxPool2d(2), nn.Flatten())  # fmt: skip
+        self.head = mlp_head(channels * (CROP // 4) ** 2, 1)
+
+    def forward(self, crops: torch.Tensor) -> torch.Tensor:
+        """(B, 3, CROP, CROP) uint8 patches -> (B,) the fingers' opening in [0, 1]."""
+        return torch.sigmoid(self.head(self.trunk(crops.float() / 255.0)).squeeze(1))
+
+
 class TaskConditioned(nn.Module):
     def __init__(self, channels: int, n_tasks: int, out_dim: int, readout: str = "pool") -> None:
         super().__init__()
@@ -266,6 +289,8 @@ def build_network(arch: dict) -> nn.Module:
         return InverseDynamics(channels, int(arch.get("window", 2)))  # checkpoints before windows: 2
     if network == "vip":
         return GoalEmbedding(channels, int(arch["embed_dim"]))
+    if network == "opening":
+        return OpeningReader(channels)
     return TaskConditioned(channels, int(arch["n_tasks"]), ACTION_DIM if network == "policy" else 1,
                            arch.get("readout", "pool"))  # fmt: skip
 

@@ -31,6 +31,21 @@ from priorzoo.distill.idm import (
     window_indices,
 )
 from priorzoo.distill.indomain_vip import VIPSettings, run_vip, vip_loss
+from priorzoo.distill.opening import (
+    OPENING,
+    THRESHOLDS,
+    OpeningSettings,
+    PatchBatches,
+    calibrate,
+    crop_patches,
+    gripper_from_opening,
+    label_with_opening,
+    load_opening,
+    opening_loss,
+    read_openings,
+    rule_departures,
+    run_opening,
+)
 from priorzoo.distill.policy import PolicySettings, run_policy
 from priorzoo.distill.progress import ProgressBatches, ProgressSettings, progress_loss, run_progress
 from priorzoo.distill.report import LEARNED, write_quality_report
@@ -39,10 +54,12 @@ from priorzoo.distill.training import FitSettings, fit, predict
 from priorzoo.distill.videos import load_videos
 from priorzoo.errors import UsageError
 from priorzoo.nets import (
+    CROP,
     DownsampleModel,
     GoalEmbedding,
     InverseDynamics,
     KeypointIDM,
+    OpeningReader,
     build_network,
     shifted_views,
     soft_argmax,
@@ -400,6 +417,103 @@ def test_segment_batches_move_the_keypoints_with_the_shift():
         SegmentBatches(*moving_dots(1, 10, 0), shift=0, window=4)
 
 
+def test_a_patch_is_centred_on_the_nearest_pixel_and_replicates_the_border():
+    frames = np.zeros((2, 3, 84, 84), np.uint8)
+    frames[0, :, 30, 50] = 255  # (column 50, row 30)
+    frames[1, 0, 0, :] = 200  # the top row, red
+    patches = crop_patches(frames, np.array([[50.3, 29.6], [40.0, 0.0]]))
+    assert patches.shape == (2, 3, CROP, CROP)
+    assert np.argwhere(patches[0, 0] == 255).tolist() == [[CROP // 2, CROP // 2]]
+    assert (patches[1, 0, : CROP // 2 + 1] == 200).all() and (patches[1, 0, CROP // 2 + 1 :] == 0).all()
+
+
+def test_the_gripper_rule_and_where_it_departs():
+    """Close where the opening after the transition is below the threshold; departures are
+    closes before the first close the truth shows, and opens after it, per video."""
+    np.testing.assert_array_equal(gripper_from_opening(np.array([1.0, 0.96, 0.95, 0.5, 1.0]), 0.95), [-1, -1, 1, -1])
+    truth = np.array([-1, -1, 1, 1, -1, 1, 1], np.float32)  # videos of 4 and 3 transitions
+    read = np.array([1, -1, 1, -1, -1, 1, 1], np.float32)
+    assert rule_departures(truth, read, [4, 3]) == dict(early=1, approach=2 + 1, late=1, after=2 + 2)
+    read_open = np.array([0.99, 0.97, 0.91, 0.5])
+    assert calibrate(read_open, np.array([1.0, 1.0, 0.9, 0.5])) == 0.95
+    assert calibrate(read_open, np.array([1.0, 1.0, 1.0, 0.5])) == 0.9  # 0.91 counts as open only below 0.95
+
+
+def pad_gaps(n: int, steps: int, seed: int) -> tuple[list[EpisodeRecord], list[np.ndarray]]:
+    """Two bright dots ("pads") on a dark textured image, 1.5 + 4.5 x opening px apart around a
+    centre that wanders, the opening in state[3]: what the reader has to read, with the pads'
+    positions given (as the sim gives them)."""
+    rng = np.random.default_rng(seed)
+    rows, cols = np.mgrid[0:84, 0:84]
+    episodes, points = [], []
+    for e in range(n):
+        opening = rng.uniform(0.3, 1.0, steps + 1).astype(np.float32)
+        centre = rng.uniform(25, 59, 2) + np.cumsum(rng.normal(0, 0.7, (steps + 1, 2)), 0)
+        frames, where = [], []
+        for t in range(steps + 1):
+            half = (1.5 + 4.5 * opening[t]) / 2
+            pads = np.array([centre[t] + [half, 0.0], centre[t] - [half, 0.0]])
+            glow = sum(np.exp(-((cols - c) ** 2 + (rows - r) ** 2) / 1.0) for c, r in pads)
+            frames.append((rng.integers(0, 40, (3, 84, 84)) + 200 * glow[None]).clip(0, 255).astype(np.uint8))
+            where.append(pads)
+        states = np.zeros((steps + 1, 39), np.float32)
+        states[:, OPENING] = opening
+        episodes.append(EpisodeRecord("synthetic", "random", e, np.stack(frames), states,
+                                      np.zeros((steps, 4), np.float32), np.zeros(steps + 1, np.float32)))  # fmt: skip
+        points.append(np.array(where, np.float32))
+    return episodes, points
+
+
+def test_opening_reader_reads_how_far_apart_the_pads_are(tmp_path):
+    """Trained on patches around the pads' given positions moved by up to 1 px, the reader reads
+    the opening of held-out frames to a fraction of its spread, with the patches centred on
+    positions 0.7 px off (a locator's error)."""
+    train, train_points = pad_gaps(8, 40, 0)
+    val, val_points = pad_gaps(2, 40, 1)
+    torch.manual_seed(0)
+    model = OpeningReader(8)
+    fit(model, PatchBatches(train, train_points, [0, 1], shift=1), opening_loss,
+        FitSettings(epochs=16, lr=3e-3, batch_size=16), tmp_path, label="gaps", fingerprint={}, progress=False)  # fmt: skip
+    truth = np.concatenate([ep.states[:, OPENING] for ep in val])
+    off = [p + np.random.default_rng(2).normal(0, 0.5, p.shape[:1] + (1, 2)) for p in val_points]
+    read = np.concatenate([read_openings(model, [0, 1], ep.frames, p) for ep, p in zip(val, off)])
+    rms = np.sqrt(np.mean((read - truth) ** 2))
+    assert rms < 0.35 * truth.std(), (rms, truth.std())
+    assert isinstance(build_network({"network": "opening", "channels": 8}), OpeningReader)
+
+
+def test_opening_reader_pipeline_relabels_the_distilled_policys_gripper(tiny_data, tiny_idm, tmp_path):
+    """`distill opening` on tiny data, measured where the shipped keypoint IDM locates the pads,
+    and `distill policy --opening` taking its gripper labels from it; an IDM that locates nothing,
+    and --opening with the true actions, are refused before any work."""
+    locator = SHIPPED_DIR / "idm-keypoints-cpu"
+    settings = OpeningSettings(data=tiny_data, idm=locator, out=tmp_path / "opening", work=tmp_path / "w", size="small",
+                               **TINY)  # fmt: skip
+    reader_dir = run_opening(settings, progress=False)
+    reader, config = load_opening(reader_dir)
+    assert config["arch"]["pads"] == [11, 13] and config["arch"]["closed_below"] in THRESHOLDS
+    m = config["metrics"]
+    assert 0 <= m["val_opening_rms"] < 1 and 0 <= m["val_rule_agreement"] <= 1
+    assert {"val_noisy_opening_rms", "val_noisy_early_close_rate", "train_rule_agreement"} <= set(m)  # 1 random: trains
+    idm, idm_config = load_idm(locator)  # the locator's recipe, then this data's, then the reader's
+    steps = config["train_command"].split(" && ")
+    assert steps[:-2] == idm_config["train_command"].split(" && ") and steps[-1].startswith("priorzoo distill opening ")
+    assert steps[-2] == json.loads((tiny_data / "data.json").read_text())["command"]
+    episode = load_episodes(tiny_data)[0]
+    labels = label_with_opening(idm, reader, config, episode.frames)
+    np.testing.assert_allclose(labels[:, :3], label_actions(idm, episode.frames)[:, :3], atol=1e-6)
+    assert set(np.unique(labels[:, 3])) <= {-1.0, 1.0}
+    policy = run_policy(PolicySettings(videos=tiny_data, idm=locator, opening=reader_dir, out=tmp_path / "pol",
+                                       work=tmp_path / "w2", eval_episodes=0, **TINY), progress=False)  # fmt: skip
+    policy_config = read_config(policy)
+    assert "priorzoo distill opening " in policy_config["train_command"]
+    assert f"the fingers' opening read by {reader_dir}" in policy_config["description"]
+    with pytest.raises(UsageError, match="accepted: an IDM trained with --keypoints"):
+        run_opening(dataclasses.replace(settings, idm=tiny_idm, out=tmp_path / "o2", work=tmp_path / "w3"))
+    with pytest.raises(UsageError, match="with --labels true there are none"):
+        run_policy(PolicySettings(videos=tiny_data, opening=reader_dir, labels="true", out=tmp_path / "p2", **TINY))
+
+
 def test_replayed_keypoints_follow_the_recorded_episodes(tiny_data):
     """The arm's keypoints of a data episode, replayed from its seed and actions, are those of the
     same episode played again by hand; a recorded state that the replay does not reach is refused."""
@@ -559,6 +673,7 @@ def _changed(f, tmp: Path):
 
 
 @pytest.mark.parametrize("name, pipeline", [("idm", "priorzoo.distill.idm:run_idm"),
+                                            ("opening", "priorzoo.distill.opening:run_opening"),
                                             ("policy", "priorzoo.distill.policy:run_policy"),
                                             ("success", "priorzoo.distill.success:run_success"),
                                             ("vip", "priorzoo.distill.indomain_vip:run_vip"),
@@ -578,7 +693,7 @@ def test_a_distill_command_is_made_of_its_settings(name, pipeline, tmp_path, mon
 
     module_name, _, function = pipeline.partition(":")
     module = importlib.import_module(module_name)
-    cls = {"idm": IDMSettings, "policy": PolicySettings, "success": SuccessSettings, "vip": VIPSettings,
+    cls = {"idm": IDMSettings, "opening": OpeningSettings, "policy": PolicySettings, "success": SuccessSettings, "vip": VIPSettings,
            "progress": ProgressSettings}[name]
     options = {p.name: p for p in typer.main.get_command(cli.app).commands[name].params}
     fields = dataclasses.fields(cls)

@@ -1,4 +1,4 @@
-"""`priorzoo distill {data,idm,policy,success,vip,progress,report}`: train the learned priors.
+"""`priorzoo distill {data,idm,opening,policy,success,vip,progress,report}`: train the learned priors.
 
 Registered in priorzoo/cli.py with
 `from priorzoo.distill.cli import app as distill_app; app.add_typer(distill_app, name="distill")`;
@@ -29,6 +29,7 @@ from priorzoo.distill.settings import (
     IDMInvocation,
     IDMSettings,
     Invocation,
+    OpeningSettings,
     PolicySettings,
     ProgressSettings,
     SuccessSettings,
@@ -116,6 +117,8 @@ def data(
 
 training_command("idm", IDMSettings, IDMInvocation, "priorzoo.distill.idm:run_idm",
                  "Train the inverse dynamics model rho(o_t, o_{t+1}) -> a_t (Table 1: lr 1e-4, 50 epochs), or on a window.")
+training_command("opening", OpeningSettings, Invocation, "priorzoo.distill.opening:run_opening",
+                 "Train the finger-opening reader: the gripper labels of `distill policy --opening`, read from frames.")
 training_command("policy", PolicySettings, Invocation, "priorzoo.distill.policy:run_policy",
                  "Distil the policy prior: IDM pseudo-actions on videos, then frame + task one-hot -> action.\n\n"
                  "Table 1: lr 5e-4, 300 epochs.")  # fmt: skip

@@ -7,9 +7,11 @@ o_t, one-hot(T) -> a_t by regression (MSE, tanh output). Videos are a folder fro
 (priorzoo.distill.videos) or the noisy-expert episodes of a data directory; for the latter the
 true actions are known, so the pseudo-labels' own error is reported (`label_mse`), and the
 policy's error against the true actions (`val_true_mse`) beside its error against the labels it
-learned (`val_label_mse`). Two diagnostic switches: `--labels true` trains on those true actions
-instead (the pipeline's upper bound: what the learner reaches with perfect labels), and
-`--successful-only` keeps the videos that reach success.
+learned (`val_label_mse`). `--opening PATH` takes the gripper's labels from the fingers' opening
+that an opening reader reads instead (priorzoo.distill.opening; the IDM's x, y, z stay). Two
+diagnostic switches: `--labels true` trains on those true actions instead (the pipeline's upper
+bound: what the learner reaches with perfect labels), and `--successful-only` keeps the videos
+that reach success.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import torch.nn.functional as F
 from priorzoo.config import check_device
 from priorzoo.distill.data import MANIFEST, read_manifest, split_episodes
 from priorzoo.distill.idm import action_errors, label_actions, load_idm
+from priorzoo.distill.opening import check_locator, label_with_opening, load_opening
 from priorzoo.distill.pipeline import Card, chain, ship_trained, train_network
 from priorzoo.distill.settings import PolicySettings
 from priorzoo.distill.training import FrameBatches, predict
@@ -53,6 +56,9 @@ def samples(videos: list[Video], labels: list[np.ndarray], tasks: list[str], shi
 
 def run_policy(settings: PolicySettings, stop_after: int | None = None, progress: bool = True) -> Path | None:
     settings.check_paths()
+    if settings.labels == "true" and settings.opening is not None:
+        raise UsageError(f"--opening {settings.opening} relabels the IDM's pseudo-actions; with --labels true "
+                         "there are none (accepted: --labels idm with --opening, or no --opening)")  # fmt: skip
     videos = load_videos(settings.videos)
     tasks = video_tasks(videos)
     if settings.successful_only:  # a demonstration that fails teaches its failure
@@ -65,13 +71,23 @@ def run_policy(settings: PolicySettings, stop_after: int | None = None, progress
         labels, labeller, commands = _recorded_actions(videos, settings.videos), "their recorded actions", []
     else:
         idm, idm_config = load_idm(settings.idm)
-        idm.to(check_device(settings.device))  # labelling runs where training does
+        device = check_device(settings.device)
+        idm.to(device)  # labelling runs where training does
+        reader, reader_config = load_opening(settings.opening) if settings.opening is not None else (None, {})
+        if reader is not None:  # refused before the labelling, not after it
+            check_locator(idm, settings.idm, reader_config["arch"]["pads"])
+            reader.to(device)
         if progress:
             print(f"[policy] labelling {len(videos)} videos ({sum(len(v.frames) for v in videos)} frames) "
                   f"with the IDM {settings.idm}", file=sys.stderr, flush=True)  # fmt: skip
-        labels = [label_actions(idm, v.frames) for v in videos]
         labeller = f"pseudo-actions by the inverse dynamics model {settings.idm}"
         commands = [idm_config["train_command"]]
+        if reader is None:
+            labels = [label_actions(idm, v.frames) for v in videos]
+        else:  # the gripper from how open the fingers are, not from their motion
+            labels = [label_with_opening(idm, reader, reader_config, v.frames) for v in videos]
+            labeller += f", the gripper's from the fingers' opening read by {settings.opening}"
+            commands.append(reader_config["train_command"])
     known = [i for i, v in enumerate(videos) if v.actions is not None]
     metrics = {}
     if known and settings.labels == "idm":

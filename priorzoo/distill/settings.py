@@ -1,4 +1,4 @@
-"""The settings of the training pipelines (`priorzoo distill idm / policy / success / vip / progress`),
+"""The settings of the training pipelines (`priorzoo distill idm / opening / policy / success / vip / progress`),
 each written once: a dataclass field, whose metadata (`option`) is what its command-line option
 says and checks. priorzoo.distill.cli builds every command's options from these fields, and
 `pipeline.command` writes them back as the exact command line; a new option is one field.
@@ -169,9 +169,24 @@ class IDMSettings(TrainSettings):
 
 
 @dataclass(frozen=True, kw_only=True)
+class OpeningSettings(TrainSettings):
+    data: Path = field(metadata=DATA)
+    idm: Path = field(default=SHIPPED_IN_CHECKOUT / "idm-keypoints-cpu", metadata=option(
+        "a keypoint IDM: where it locates the finger pads centres the held-out patches (as when labelling)"))
+    out: Path = redefault(TrainSettings, "out", SHIPPED_IN_CHECKOUT / "opening-cpu")
+    sources: tuple[str, ...] = field(default=SOURCES, metadata=EPISODE_SOURCES)
+    epochs: int = redefault(TrainSettings, "epochs", 10)
+    lr: float = redefault(TrainSettings, "lr", 1e-3)
+    shift: int = redefault(TrainSettings, "shift", 2)  # moves the patch's centre: the locator's error is ~1 px
+
+
+@dataclass(frozen=True, kw_only=True)
 class PolicySettings(PriorSettings):
     videos: Path = field(metadata=VIDEOS)
     idm: Path = field(default=SHIPPED_IN_CHECKOUT / "idm-keypoints-cpu", metadata=option("IDM checkpoint folder"))
+    opening: Path | None = field(default=None, metadata=option(
+        "an opening reader (priorzoo distill opening): the gripper labels from the fingers' opening it reads, "
+        "closed after the transition: close, else open (the IDM's x, y, z stay)"))
     labels: str = field(default="idm", metadata=option(
         "idm: the IDM's pseudo-actions (the paper's); true: the videos' recorded actions, the pipeline's "
         "upper bound for diagnosis (a data directory's videos have them), not a distilled prior",
