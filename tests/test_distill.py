@@ -648,6 +648,11 @@ def test_shipped_checkpoints_load_and_cards_are_current(render_env, tmp_path, mo
         if config["name"] == "idm":
             assert isinstance(load_idm(folder)[0], KeypointIDM if config["arch"].get("keypoints") else InverseDynamics)
             continue
+        if config["name"] == "opening":  # a component too: the labeller of the gripper
+            reader, _ = load_opening(folder)
+            read = reader(torch.zeros(2, 3, CROP, CROP, dtype=torch.uint8))
+            assert read.shape == (2,) and bool(((read >= 0) & (read <= 1)).all())
+            continue
         prior = build_prior(f"{config['kind']}={config['name']}@{folder}", task, seed=0)
         if config["kind"] == "value":
             prior.begin_episode(render_env, episode_seed=0)

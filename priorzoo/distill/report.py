@@ -15,7 +15,7 @@ from priorzoo.checkpoint import COMPONENT, find_checkpoints, read_config
 from priorzoo.distill.success import pooled_counts
 from priorzoo.priors.quality import load_rows, markdown
 
-LEARNED = {(COMPONENT, "idm"), ("policy", "distilled"), ("success", "classifier"), ("value", "vip-indomain"),
+LEARNED = {(COMPONENT, "idm"), (COMPONENT, "opening"), ("policy", "distilled"), ("success", "classifier"), ("value", "vip-indomain"),
            ("value", "progress")}
 HEADLINE = {
     "idm": ("val_mse", "val_chance_mse", *(f"val_{source}_mse_over_chance_{d}" for source in ("random", "noisy")
@@ -23,6 +23,8 @@ HEADLINE = {
     "distilled": ("mean_success_rate", "mean_action_l2", "label_mse", "val_true_mse"),
     "classifier": ("pooled_fp_rate", "pooled_fn_rate", "mean_fp_rate", "mean_fn_rate", "val_fp_rate", "val_fn_rate",
                    "threshold"),
+    "opening": ("val_opening_rms", "val_noisy_opening_rms", "val_noisy_rule_agreement", "val_noisy_early_close_rate",
+                "val_noisy_late_open_rate"),
     "vip-indomain": ("mean_value_spearman", "mean_value_goal_above_start", "val_spearman", "val_spearman_untrained"),
 }
 HEADLINE["progress"] = (*HEADLINE["vip-indomain"], "mean_value_noisy_spearman", "mean_value_failed_spearman")
@@ -54,10 +56,15 @@ def write_quality_report(root: Path, csv: Path, out: Path) -> Path:
         spec = f"`{config['kind']}={config['name']}@{folder}`"
         if config["name"] == "idm":
             spec = "(labels videos for policy=distilled)"
+        if config["name"] == "opening":
+            spec = "(labels the gripper for `distill policy --opening`)"
         lines.append(f"| `{name}` | {spec} | {len(config['tasks'])} | {shown} |")
     lines += ["", "The inverse dynamics model is no prior by itself; its error is on held-out episodes of "
               "its data (MSE over the 4 action dimensions; per dimension and source, MSE over the chance MSE "
-              "of always predicting the mean action: 1 = no signal).", ""]  # fmt: skip
+              "of always predicting the mean action: 1 = no signal). Nor is the opening reader: its error is "
+              "the RMS of the fingers' opening it reads on held-out episodes, and how often the gripper rule on "
+              "it departs from the rule on the state's opening (early closes before the first close, late "
+              "opens after it).", ""]  # fmt: skip
     if table is not None and len(table):
         episodes = sorted(set(table.episodes))
         lines += [f"## Quality alone, per task ({', '.join(map(str, episodes))} episodes per task)", "",
