@@ -15,8 +15,8 @@ from priorzoo.checkpoint import COMPONENT, find_checkpoints, read_config
 from priorzoo.distill.success import pooled_counts
 from priorzoo.priors.quality import load_rows, markdown
 
-LEARNED = {(COMPONENT, "idm"), (COMPONENT, "opening"), ("policy", "distilled"), ("success", "classifier"), ("value", "vip-indomain"),
-           ("value", "progress")}
+LEARNED = {(COMPONENT, "idm"), (COMPONENT, "opening"), ("policy", "distilled"), ("success", "classifier"),
+           ("value", "vip-indomain"), ("value", "progress")}
 HEADLINE = {
     "idm": ("val_mse", "val_chance_mse", *(f"val_{source}_mse_over_chance_{d}" for source in ("random", "noisy")
                                           for d in ("x", "y", "z", "gripper")), "val_keypoint_rms_px"),
