@@ -27,15 +27,15 @@ import numpy as np
 import torch
 
 from priorzoo.distill.data import load_episodes, split_episodes
-from priorzoo.distill.idm import DIMS, label_actions, load_idm, predict
+from priorzoo.distill.idm import DIMS, actions_from_points, label_actions, load_idm, predict
 from priorzoo.distill.opening import (
     CLOSED,
     OPENING,
-    PADS,
     calibrate,
     gripper_from_opening,
-    label_with_opening,
     load_opening,
+    pad_indices,
+    read_gripper,
     rule_departures,
 )
 from priorzoo.distill.settings import IDMSettings, PolicySettings
@@ -62,11 +62,11 @@ def clone(states: np.ndarray, actions: np.ndarray, epochs: int, seed: int) -> Ca
     return lambda s: net((torch.as_tensor(s) - mean) / std)
 
 
-def arm_features(idm: KeypointIDM, frames: np.ndarray, bodies: list[str]) -> np.ndarray:
-    """(T, 2K + 2): where the keypoint IDM locates the arm's K bodies in each frame, the image
-    distance between the finger pads, and a constant."""
-    points = predict(idm, frames, fn=idm.locate)
-    pads = np.linalg.norm(points[:, bodies.index(PADS[0])] - points[:, bodies.index(PADS[1])], axis=1)
+def arm_features(points: np.ndarray, bodies: list[str]) -> np.ndarray:
+    """(T, K, 2) where the keypoint IDM locates the arm's K bodies in each frame -> (T, 2K + 2):
+    those positions, the image distance between the finger pads, and a constant."""
+    right, left = pad_indices(bodies)
+    pads = np.linalg.norm(points[:, right] - points[:, left], axis=1)
     ones = np.ones((len(points), 1))
     return np.concatenate([points.reshape(len(points), -1) / IMAGE_SIZE, pads[:, None] / 10, ones], 1)  # ~unit scales
 
@@ -80,7 +80,7 @@ def fit_opening(idm: KeypointIDM, data: Path, bodies: list[str], per_group: int 
     for ep in train:
         groups.setdefault((ep.task, ep.source), []).append(ep)
     chosen = [ep for group in groups.values() for ep in group[:per_group]]
-    x = np.concatenate([arm_features(idm, ep.frames, bodies) for ep in chosen])
+    x = np.concatenate([arm_features(predict(idm, ep.frames, fn=idm.locate), bodies) for ep in chosen])
     y = np.concatenate([ep.states[: len(ep.frames), OPENING] for ep in chosen])
     weights = np.linalg.solve(x.T @ x + 1e-3 * np.eye(x.shape[1]), x.T @ y)
     estimate = x @ weights
@@ -130,7 +130,10 @@ def main() -> None:
         idm, _ = load_idm(args.idm)
         if args.mixed and not isinstance(idm, KeypointIDM):
             parser.error(f"--mixed reads the finger pads a keypoint IDM locates; {args.idm} is not one")
-        pseudo = np.concatenate([label_actions(idm, ep.frames) for ep in train])
+        # a keypoint IDM's mixes all read where it locates the arm: each frame located once for all of them
+        points = [predict(idm, ep.frames, fn=idm.locate) for ep in train] if args.mixed else []
+        pseudo = np.concatenate([actions_from_points(idm, p) for p in points] if args.mixed else
+                                [label_actions(idm, ep.frames) for ep in train])  # fmt: skip
         labels[f"pseudo-actions of {args.idm.name}"] = pseudo
         if args.mixed:  # an arm's x, y, z with another source's gripper
             true = labels["true actions"]
@@ -138,16 +141,17 @@ def main() -> None:
                                    for ep in train])[:, None]  # fmt: skip
             bodies = MetaWorldEnv(get_task(args.task), seed=0).arm_bodies
             weights, closed = fit_opening(idm, args.opening_data, bodies)
-            located = np.concatenate([gripper_from_opening(arm_features(idm, ep.frames, bodies) @ weights, closed)
-                                      for ep in train])[:, None]  # fmt: skip
+            located = np.concatenate([gripper_from_opening(arm_features(p, bodies) @ weights, closed)
+                                      for p in points])[:, None]  # fmt: skip
             steps = [ep.steps for ep in train]
             print(disagreements(read[:, 0], located[:, 0], steps, "its located arm (a linear read-out)"))
             mixed = [(pseudo, located, "its x, y, z + the gripper read from its located arm")]
-            if args.opening:  # the reader's labels: the IDM's x, y, z and the rule's gripper on the read opening
+            if args.opening:  # the IDM's x, y, z and the rule's gripper on the opening the reader reads
                 reader, reader_config = load_opening(args.opening)
-                by_reader = np.concatenate([label_with_opening(idm, reader, reader_config, ep.frames) for ep in train])
-                print(disagreements(read[:, 0], by_reader[:, 3], steps, f"the opening {args.opening} reads"))
-                mixed.append((by_reader, by_reader, f"its x, y, z + the gripper of the opening {args.opening} reads"))
+                by_reader = np.concatenate([read_gripper(reader, reader_config, ep.frames, p)
+                                            for ep, p in zip(train, points)])[:, None]  # fmt: skip
+                print(disagreements(read[:, 0], by_reader[:, 0], steps, f"the opening {args.opening} reads"))
+                mixed.append((pseudo, by_reader, f"its x, y, z + the gripper of the opening {args.opening} reads"))
             for arm, gripper, name in ((pseudo, true, "its x, y, z + the true gripper"),
                                        (true, pseudo, "the true x, y, z + its gripper"),
                                        (true, read, "the true x, y, z + the gripper read from the true opening"),

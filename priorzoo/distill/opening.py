@@ -115,13 +115,19 @@ def read_openings(reader: OpeningReader, pads: Sequence[int], frames: np.ndarray
     return predict(reader, crop_patches(frames, pad_centres(located, pads)))
 
 
+def read_gripper(reader: OpeningReader, config: dict, frames: np.ndarray, located: np.ndarray) -> np.ndarray:
+    """(T, 3, 84, 84) frames of one video and (T, K, 2) where the arm is in them -> (T-1,) gripper
+    commands: the rule on the opening `reader` (of checkpoint `config`) reads."""
+    opening = read_openings(reader, config["arch"]["pads"], frames, located)
+    return gripper_from_opening(opening, float(config["arch"]["closed_below"]))
+
+
 def label_with_opening(idm: KeypointIDM, reader: OpeningReader, config: dict, frames: np.ndarray) -> np.ndarray:
     """(T, 3, 84, 84) frames of one video -> (T-1, 4) pseudo-actions: the IDM's x, y, z, and the
-    rule's gripper on the opening `reader` (of checkpoint `config`) reads; each frame located once."""
+    gripper `read_gripper` reads; each frame located once."""
     located = predict(idm, frames, fn=idm.locate)
     actions = actions_from_points(idm, located)
-    opening = read_openings(reader, config["arch"]["pads"], frames, located)
-    actions[:, 3] = gripper_from_opening(opening, float(config["arch"]["closed_below"]))
+    actions[:, 3] = read_gripper(reader, config, frames, located)
     return actions
 
 
