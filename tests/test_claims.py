@@ -107,7 +107,7 @@ def test_the_differs_column_names_each_configuration_and_its_preset(tmp_path):
     differs = claims_table(tmp_path, (Claim("c", "fig", (Better("tuned", "baseline"), Better("own", "tuned")),
                                             "setup"),)).differs[0]  # fmt: skip
     assert differs.startswith("setup. tuned: preset `fac.cpu` (alpha 1, beta 1, + prior warm-up"), differs
-    assert "baseline: preset `drqv2.cpu` (dense reward, lr 0.0001" in differs
+    assert "baseline: preset `drqv2.cpu` (dense reward, lr 0.0003, 1 update / 1 step(s)" in differs
     assert "own: fac, no preset (alpha 3, beta 1, + prior warm-up" in differs
     assert f"`fac.cpu`: {get_method('fac').presets['cpu']['about']}" in differs  # where it was chosen
     assert "chosen by `priorzoo tune tuning`" in get_method("fac").presets["cpu"]["about"]
