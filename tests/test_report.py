@@ -351,3 +351,17 @@ def test_sweep_of_a_partial_suite_covers_the_tasks_all_variants_share(tmp_path, 
     apart = df[((df.variant == "C") & (df.task == "t1")) | ((df.variant == "A") & (df.task == "t2"))]
     text = write_report(apart, tmp_path / "rep", None, n_boot=200, sweep=sweep).read_text()
     assert "No task has runs of every swept variant yet" in text and not (tmp_path / "rep" / "sweep.png").exists()
+
+
+def test_curves_that_coincide_all_show(results):
+    """Variants at the same success (several at 0.00 on a task no one solves) are drawn each wider
+    than the one above it, so every colour shows at the edges of the one on top."""
+    flat = results.assign(success_rate=0.0)
+    fig = plot_curves(flat, seed=0)
+    ax = fig.axes[0]
+    curves = sorted((line for line in ax.get_lines() if len(line.get_xdata()) > 1), key=lambda line: -line.get_zorder())
+    plt.close(fig)
+    variants = list(dict.fromkeys(flat.variant))
+    assert len(curves) == len(variants) > 1
+    widths = [line.get_linewidth() for line in curves]  # from the one on top down
+    assert widths == sorted(widths) and len(set(widths)) == len(widths), widths

@@ -30,6 +30,9 @@ PRIOR_LINE_COLUMNS = ("task", "name", "success_rate")
 PRIOR_COLORS = ["#333333", "#8c564b", "#5a3d8a", "#7f7f7f", "#2f5f5f"]
 PRIOR_DASHES = [(0, (5, 2.5)), (0, (2, 1.5)), (0, (6, 2, 1.5, 2)), (0, (1, 1.2)), (0, (8, 3)),
                 (0, (3, 1.5, 1, 1.5, 1, 1.5))]  # fmt: skip
+CURVE_WIDTH = 1.8  # points: the variant drawn on top
+CURVE_WIDEN = 1.5  # points wider per variant beneath it, up to CURVE_WIDEST steps
+CURVE_WIDEST = 3
 
 
 def format_frames(x: float, _pos: object = None) -> str:
@@ -130,10 +133,14 @@ def plot_curves(results: pd.DataFrame, prior_lines: pd.DataFrame | None = None, 
                 continue
             x = c["frame"].to_numpy()
             xmax = max(xmax, x.max())
-            z = 3 + len(variants) - variants.index(v)  # the first variant on top
+            rank = variants.index(v)
+            z = 3 + len(variants) - rank  # the first variant on top
+            # each variant under another drawn wider, so that curves that coincide (several at 0.00)
+            # still show every colour at their edges
+            width = CURVE_WIDTH + CURVE_WIDEN * min(rank, CURVE_WIDEST)
             ax.fill_between(x, c["ci_low"], c["ci_high"], color=colors[v], alpha=0.18, linewidth=0, zorder=z - 0.5)
-            ax.plot(x, c["mean"], color=colors[v], linewidth=1.8, zorder=z,
-                    marker="o" if len(x) <= 25 else None, markersize=2.5)  # fmt: skip
+            ax.plot(x, c["mean"], color=colors[v], linewidth=width, zorder=z,
+                    marker="o" if len(x) <= 25 else None, markersize=1.3 * width)  # fmt: skip
             if v not in used_variants:
                 used_variants.append(v)
         if pl is not None:
