@@ -113,6 +113,19 @@ def test_the_differs_column_names_each_configuration_and_its_preset(tmp_path):
     assert "chosen by `priorzoo tune tuning`" in get_method("fac").presets["cpu"]["about"]
 
 
+def test_the_differs_column_reads_the_current_runs_not_an_older_configuration(tmp_path):
+    """A variant re-run at another configuration keeps its older run directories on disk (collect
+    leaves them out of results.csv); the column describes the runs the table holds."""
+    write_figure(tmp_path / "fig", {("a", "baseline", 1): [0.0, 1.0, 1.0]}, configs={"baseline": dict(method="drqv2")})
+    older = make_config("drawer-close", obs="state", method="drqv2", priors=with_state_priors((), "drqv2"), seed=1,
+                        frames=1000, preset="paper")  # fmt: skip
+    stale = run_directory(tmp_path / "fig", "fig", "a", "baseline", 1, "r0000000")  # sorts before the current one
+    stale.mkdir(parents=True)
+    (stale / "config.json").write_text(older.dumps())
+    differs = claims_table(tmp_path, (Claim("c", "fig", (Solves("baseline", 1),), "setup"),)).differs[0]
+    assert "baseline: preset `drqv2.cpu`" in differs and "paper" not in differs, differs
+
+
 def test_better_on_named_tasks_needs_each_of_them(tmp_path):
     runs = {}
     for seed in (1, 2, 3):

@@ -42,11 +42,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from priorzoo.bench.suite import variant_slug
+from priorzoo.bench.suite import run_directory
 from priorzoo.config import TrainConfig, make_config
 from priorzoo.files import atomic_write
 from priorzoo.methods import get_method
 from priorzoo.priors.quality import value_spans
+from priorzoo.rundir import CONFIG
 
 VERDICTS = ("not run yet", "in progress", "not reproduced", "inconclusive", "partly", "reproduced")  # worst first
 VALUE_SPAN_RATIO = 1.25  # two value priors are at one scale when their spans differ by at most this factor
@@ -216,16 +217,21 @@ CLAIMS = (
 )  # fmt: skip
 
 
-def finished_results(folder: Path) -> pd.DataFrame | None:
-    """The evaluations of a bench directory's runs that reached their frames (None: none yet)."""
+def figure_results(folder: Path) -> tuple[pd.DataFrame | None, pd.DataFrame | None]:
+    """A bench directory's results table (its current runs, finished or not) and the evaluations
+    of the runs among them that reached their frames; None for either where there is none yet."""
     from priorzoo.bench.store import finished_rows
     from priorzoo.errors import UsageError
     from priorzoo.report.report import load_results
 
     try:
-        return finished_rows(load_results(folder), folder)
-    except UsageError:  # no results.csv, or no run finished yet
-        return None
+        table = load_results(folder)
+    except UsageError:  # no results.csv
+        return None, None
+    try:
+        return table, finished_rows(table, folder)
+    except UsageError:  # no run finished yet
+        return table, None
 
 
 def suite_tasks(figure: str) -> int | None:
@@ -268,15 +274,19 @@ def describe_settings(cfg: TrainConfig) -> str:
     return ", ".join(parts)
 
 
-def configuration_note(folder: Path, variants: list[str]) -> str:
+def configuration_note(folder: Path, variants: list[str], results: pd.DataFrame | None) -> str:
     """The configuration of each compared variant in a figure's runs (its preset, or "no preset",
-    and its settings), then where each preset was chosen; "" before any run of these variants."""
+    and its settings), then where each preset was chosen; "" before any run of these variants.
+    Read from a run of `results` (the figure's table), never from a directory it does not name:
+    the runs of an older configuration of a variant stay on disk beside the current ones."""
     described: dict[str, list[str]] = {}  # description -> the variants it fits
     presets: dict[str, str] = {}  # "method.preset" -> where it comes from
     for variant in variants:
-        config = next(iter(sorted((folder / "runs").glob(f"*/*/{variant_slug(variant)}/seed*/config.json"))), None)
-        if config is None:
+        rows = results[results.variant == variant] if results is not None else None
+        if rows is None or rows.empty:
             continue
+        run = rows.iloc[0]
+        config = run_directory(folder, run.suite, run.task, variant, int(run.seed), run.run_id) / CONFIG
         cfg = TrainConfig.from_dict(json.loads(config.read_text()))
         preset = matching_preset(cfg)
         if preset is not None:
@@ -290,21 +300,22 @@ def configuration_note(folder: Path, variants: list[str]) -> str:
 def claims_table(reports: Path, claims: tuple[Claim, ...] = CLAIMS) -> pd.DataFrame:
     """One row per claim: claim, figure, measured (one line per check), verdict, differs (the
     claim's setup, then the configuration of each method it compares), reference."""
-    figures: dict[str, tuple[pd.DataFrame | None, int | None, pd.DataFrame | None]] = {}  # read once per figure
+    # per figure, read once: its results, their finished runs, its suite's task count, value spans
+    figures: dict[str, tuple[pd.DataFrame | None, pd.DataFrame | None, int | None, pd.DataFrame | None]] = {}
     rows = []
     for claim in claims:
         folder = Path(reports) / claim.figure
         if claim.figure not in figures:
             spans = value_spans(folder / VALUE_QUALITY) if (folder / VALUE_QUALITY).is_file() else None
-            figures[claim.figure] = finished_results(folder), suite_tasks(claim.figure), spans
-        table, tasks, spans = figures[claim.figure]
+            figures[claim.figure] = *figure_results(folder), suite_tasks(claim.figure), spans
+        results, table, tasks, spans = figures[claim.figure]
         checks = [c.check(table, tasks, spans) if table is not None else ("not run yet", "no finished run")
                   for c in claim.checks]  # fmt: skip
         verdict = min((v for v, _ in checks), key=VERDICTS.index)
         if verdict == "not run yet" and any(v != "not run yet" for v, _ in checks):
             verdict = "in progress"  # started: some of its checks have finished runs
         variants = list(dict.fromkeys(v for c in claim.checks for v in ((c.x, c.y) if isinstance(c, Better) else (c.x,))))
-        note = configuration_note(folder, variants)
+        note = configuration_note(folder, variants, results)
         rows.append(dict(claim=claim.text, figure=claim.figure, measured="; ".join(m for _, m in checks),
                          verdict=verdict, differs=claim.differs + (f". {note}" if note else ""),
                          reference=claim.reference))  # fmt: skip
