@@ -8,6 +8,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import pytest
+from matplotlib.collections import LineCollection
 from matplotlib.colors import to_hex
 
 from priorzoo.errors import UsageError
@@ -353,15 +354,41 @@ def test_sweep_of_a_partial_suite_covers_the_tasks_all_variants_share(tmp_path, 
     assert "No task has runs of every swept variant yet" in text and not (tmp_path / "rep" / "sweep.png").exists()
 
 
-def test_curves_that_coincide_all_show(results):
-    """Variants at the same success (several at 0.00 on a task no one solves) are drawn each wider
-    than the one above it, so every colour shows at the edges of the one on top."""
-    flat = results.assign(success_rate=0.0)
-    fig = plot_curves(flat, seed=0)
+def _widths_by_variant(fig) -> dict[str, list[float]]:
+    """Colour -> the line widths drawn for its variant on the first panel (the curve's first),
+    from the curve on top down."""
     ax = fig.axes[0]
     curves = sorted((line for line in ax.get_lines() if len(line.get_xdata()) > 1), key=lambda line: -line.get_zorder())
+    widths = {to_hex(line.get_color()): [line.get_linewidth()] for line in curves}
+    for coll in ax.collections:
+        if isinstance(coll, LineCollection):
+            widths[to_hex(coll.get_colors()[0])] += list(coll.get_linewidths())
+    return widths
+
+
+def test_curves_that_coincide_all_show(results):
+    """Variants at the same success (several at 0.00 on a task no one solves) are each drawn wider
+    than the curve above it where they coincide, so every colour shows at the edges of the one on
+    top; where curves differ, every curve has one width."""
+    flat = results.assign(success_rate=0.0)
+    fig = plot_curves(flat, seed=0)
+    widths = list(_widths_by_variant(fig).values())
     plt.close(fig)
-    variants = list(dict.fromkeys(flat.variant))
-    assert len(curves) == len(variants) > 1
-    widths = [line.get_linewidth() for line in curves]  # from the one on top down
-    assert widths == sorted(widths) and len(set(widths)) == len(widths), widths
+    assert len(widths) == len(set(flat.variant)) > 1
+    widest = [max(w) for w in widths]
+    assert widest == sorted(widest) and len(set(widest)) == len(widest), widths
+    fig = plot_curves(results, seed=0)  # A, B, C apart on every segment
+    widths = [w for ws in _widths_by_variant(fig).values() for w in ws]
+    plt.close(fig)
+    assert len(widths) == 3 and len(set(widths)) == 1, widths
+
+
+def test_curves_widen_only_where_they_coincide(results):
+    """B drawn equal to A from 20k to 30k only: B is wider on that one segment, nowhere else."""
+    a = results[(results.variant == "A") & (results.task == "t1")]
+    b = a.assign(variant="B", success_rate=np.where(a.frame.isin([20_000, 30_000]), a.success_rate, 0.0))
+    fig = plot_curves(pd.concat([a, b]), seed=0)
+    wide = [c for c in fig.axes[0].collections if isinstance(c, LineCollection)]
+    plt.close(fig)
+    assert [c.get_gid() for c in wide] == ["B"]
+    assert [seg[:, 0].tolist() for seg in wide[0].get_segments()] == [[20_000, 30_000]]

@@ -16,6 +16,7 @@ matplotlib.use("Agg")  # before pyplot; a report never needs a display
 
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
@@ -30,9 +31,13 @@ PRIOR_LINE_COLUMNS = ("task", "name", "success_rate")
 PRIOR_COLORS = ["#333333", "#8c564b", "#5a3d8a", "#7f7f7f", "#2f5f5f"]
 PRIOR_DASHES = [(0, (5, 2.5)), (0, (2, 1.5)), (0, (6, 2, 1.5, 2)), (0, (1, 1.2)), (0, (8, 3)),
                 (0, (3, 1.5, 1, 1.5, 1, 1.5))]  # fmt: skip
-CURVE_WIDTH = 1.8  # points: the variant drawn on top
-CURVE_WIDEN = 1.5  # points wider per variant beneath it, up to CURVE_WIDEST steps
+CURVE_WIDTH = 1.8  # points: every variant's curve
+# where a curve runs on top of k others (several at 0.00 on a task no one solves), the k beneath
+# are drawn wider there, by CURVE_WIDEN points per curve above (at most CURVE_WIDEST), so each
+# colour shows at the edges; elsewhere every curve has the same width
+CURVE_WIDEN = 1.5
 CURVE_WIDEST = 3
+COINCIDE = 0.01  # success rate: two curves closer than this at both ends of a segment coincide there
 
 
 def format_frames(x: float, _pos: object = None) -> str:
@@ -127,20 +132,25 @@ def plot_curves(results: pd.DataFrame, prior_lines: pd.DataFrame | None = None, 
         ax = axes[i // nc][i % nc]
         sel = curves[(curves["suite"] == suite) & (curves["task"] == task)]
         xmax = 0
+        above: list[pd.Series] = []  # the curves drawn so far (on top of this one): mean by frame
         for v in variants:
             c = sel[sel["variant"] == v]
             if c.empty:
                 continue
             x = c["frame"].to_numpy()
             xmax = max(xmax, x.max())
-            rank = variants.index(v)
-            z = 3 + len(variants) - rank  # the first variant on top
-            # each variant under another drawn wider, so that curves that coincide (several at 0.00)
-            # still show every colour at their edges
-            width = CURVE_WIDTH + CURVE_WIDEN * min(rank, CURVE_WIDEST)
+            z = 3 + len(variants) - variants.index(v)  # the first variant on top
             ax.fill_between(x, c["ci_low"], c["ci_high"], color=colors[v], alpha=0.18, linewidth=0, zorder=z - 0.5)
-            ax.plot(x, c["mean"], color=colors[v], linewidth=width, zorder=z,
-                    marker="o" if len(x) <= 25 else None, markersize=1.3 * width)  # fmt: skip
+            ax.plot(x, c["mean"], color=colors[v], linewidth=CURVE_WIDTH, zorder=z,
+                    marker="o" if len(x) <= 25 else None, markersize=1.3 * CURVE_WIDTH)  # fmt: skip
+            mean = pd.Series(c["mean"].to_numpy(), index=x)
+            wide = coinciding_segments(mean, above)
+            if wide:
+                segments, depth = zip(*wide)
+                ax.add_collection(LineCollection(
+                    segments, linewidths=[CURVE_WIDTH + CURVE_WIDEN * min(k, CURVE_WIDEST) for k in depth],
+                    colors=[colors[v]], capstyle="round", zorder=z - 0.25, gid=v))  # fmt: skip
+            above.append(mean)
             if v not in used_variants:
                 used_variants.append(v)
         if pl is not None:
@@ -191,6 +201,18 @@ def plot_curves(results: pd.DataFrame, prior_lines: pd.DataFrame | None = None, 
     if head or seeds_txt:
         fig.suptitle(" \u00b7 ".join(t for t in (head, seeds_txt) if t), fontsize=11)
     return fig
+
+
+def coinciding_segments(mean: pd.Series, above: Sequence[pd.Series]) -> list[tuple[list, int]]:
+    """The segments of one curve (`mean`: success by frame) that run under curves drawn above it
+    (within COINCIDE at both ends), each as ([(x0, y0), (x1, y1)], how many curves it runs under)."""
+    out = []
+    for (x0, y0), (x1, y1) in zip(mean.items(), list(mean.items())[1:]):
+        k = sum(x0 in a.index and x1 in a.index and abs(a[x0] - y0) < COINCIDE and abs(a[x1] - y1) < COINCIDE
+                for a in above)  # fmt: skip
+        if k:
+            out.append(([(x0, y0), (x1, y1)], k))
+    return out
 
 
 def _legend_rows(groups: list[list[tuple]], max_cols: int) -> tuple[list, list[str], int]:
