@@ -120,6 +120,10 @@ def test_no_winner_before_every_run_has_finished(tmp_path):
     assert choices["fac.cpu"].winner is None and choices["drqv2.cpu"].winner == "drq a"
     md = (tmp_path / "out" / "selection.md").read_text()
     assert "## `fac.cpu`: not chosen yet" in md and "1 of 8 runs have not finished" in md
+    # the stopped run is scored as a commit of the finished runs would score it: not at all
+    scores = pd.read_csv(tmp_path / "out" / "selection.csv").set_index(["variant", "task", "seed"])
+    stopped = scores.loc[("fac b", "plate-slide", 2)]
+    assert stopped.frame == -1 and not stopped.finished and pd.isna(stopped.auc) and pd.isna(stopped.final)
     assert set(tomllib.loads((tmp_path / "out" / "winners.toml").read_text())) == {"drqv2"}
 
 

@@ -35,8 +35,10 @@ TUNING_SCALE = "cpu"  # presets are chosen for the state agent; `paper` stays th
 
 
 def run_scores(table: pd.DataFrame, runs: list[RunSpec]) -> pd.DataFrame:
-    """One row per expected run: variant, method, task, seed, the last frame reached, whether it
-    reached its frames, `auc` (mean success over the evaluations after frame 0) and `final`.
+    """One row per expected run: variant, method, task, seed, whether it reached its frames, and
+    for a run that did its last frame, `auc` (mean success over the evaluations after frame 0) and
+    `final`; a run in progress or not started: frame -1, no scores, so that the selection made
+    while a bench runs is the one its finished runs alone give (what a commit of them holds).
     `table`: the runs' evaluations (priorzoo.bench.store.collect: current configurations only)."""
     key = ["task", "variant", "seed"]
     evals = table[table.frame > 0]
@@ -45,10 +47,9 @@ def run_scores(table: pd.DataFrame, runs: list[RunSpec]) -> pd.DataFrame:
     rows = []
     for run in runs:
         at = (run.task, run.variant, run.seed)
-        done = at in final.index
+        done = at in final.index and int(final.frame[at]) >= run.config.frames
         rows.append({"variant": run.variant, "method": run.config.method, "task": run.task, "seed": run.seed,
-                     "frame": int(final.frame[at]) if done else -1,
-                     "finished": done and int(final.frame[at]) >= run.config.frames,
+                     "frame": int(final.frame[at]) if done else -1, "finished": done,
                      "auc": auc[at] if done else float("nan"),
                      "final": final.success_rate[at] if done else float("nan")})  # fmt: skip
     return pd.DataFrame(rows)
