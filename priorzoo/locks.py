@@ -8,6 +8,8 @@ from pathlib import Path
 
 from priorzoo.errors import UsageError
 
+LOCK_FILE = ".lock"
+
 
 class DirLock:
     """`with DirLock(dir, "bench"):` holds `dir/.lock`; a second holder is refused at once.
@@ -15,7 +17,7 @@ class DirLock:
     The kernel drops the lock when the process dies (SIGKILL included): no stale locks."""
 
     def __init__(self, directory: Path, what: str) -> None:
-        self.path, self.what = Path(directory) / ".lock", what
+        self.path, self.what = Path(directory) / LOCK_FILE, what
 
     def __enter__(self) -> DirLock:
         self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)

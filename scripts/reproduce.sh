@@ -30,5 +30,5 @@ pz bench fig6 --out reports/fig6 --reuse reports/fig5 --workers "$workers"
 pz bench fig3 --out reports/fig3 --reuse reports/fac_cpu --workers "$workers"
 # claims 4-6 on FAC of the paper's mechanisms only (preset `mechanisms`): one prior removed at a time
 pz bench fig3_mechanisms --out reports/fig3_mechanisms --workers "$workers"
-pz bench fig2 --out reports/fig2 --reuse reports/fac_cpu --reuse reports/fig3 --workers "$workers"
+pz bench fig2 --out reports/fig2 --reuse reports/fac_cpu --reuse reports/fig3 --reuse reports/fig2 --workers "$workers"
 pz claims

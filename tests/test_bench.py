@@ -390,6 +390,30 @@ def test_reuse_copies_the_same_configuration_from_another_bench(reference, tmp_p
     assert not (tmp_path / "b3").exists()
 
 
+def test_reuse_continues_a_shorter_finished_run_from_its_checkpoint(reference, suites, tmp_path):
+    """Asked for more frames than a finished run of the same configuration holds (Fig. 2's 300k
+    DrQ-v2 beside its 100k one), --reuse copies that run with its checkpoint and replay and the
+    bench trains on from where it stopped: the results of a bench trained to those frames in one
+    go, its first frames not trained again."""
+    frames, only = str(FRAMES + EVAL_EVERY), ("--variants", "DrQ-v2 (dense)")
+    one_go, continued = tmp_path / "one-go", tmp_path / "continued"
+    res = run_cli(*bench_args(suites["tiny"], one_go, "--frames", frames, *only), timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    res = run_cli(*bench_args(suites["tiny"], continued, "--frames", frames, *only, "--reuse", str(reference)),
+                  timeout=300)  # fmt: skip
+    assert res.returncode == 0 and "copied to continue" in res.stdout, res.stdout + res.stderr[-2000:]
+    pd.testing.assert_frame_equal(comparable(read_results(continued / "results.csv")),
+                                  comparable(read_results(one_go / "results.csv")))  # fmt: skip
+    (run,) = expand(load_suite(str(suites["tiny"])), "cpu", frames=int(frames), variants=("DrQ-v2 (dense)",))
+    # the first frames were not trained again: their episodes' rows are the source's, fps included
+    source_rows, rows = (pd.read_csv(run.directory(d) / "train.csv") for d in (reference, continued))
+    pd.testing.assert_frame_equal(rows[rows.frame <= FRAMES], source_rows)
+    assert len(rows) > len(source_rows)
+    meta = json.loads((run.directory(continued) / "run.json").read_text())
+    assert meta["continued_from"] == str(run.directory(reference))
+    assert json.loads((run.directory(reference) / "config.json").read_text())["frames"] == FRAMES  # source untouched
+
+
 def test_a_run_trained_with_other_checkpoint_weights_is_neither_resumed_nor_reused(tmp_path):
     """A checkpoint retrained in place behind a spec leaves the run's configuration (and run_id)
     unchanged: run.json records its weights, a bench refuses to continue the run with others (and

@@ -14,6 +14,7 @@ OUT/.lock at a time (priorzoo.locks), and each trainer holds its run directory's
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -23,12 +24,14 @@ from priorzoo.bench.suite import RunSpec, run_directory
 from priorzoo.checkpoint import checkpoints_change
 from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
+from priorzoo.locks import LOCK_FILE
 from priorzoo.priors.set import checkpoint_weights
 from priorzoo.rundir import CHECKPOINT, CONFIG, EVAL_CSV, TRAIN_CSV
 
 RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "return", "wall_time",
                   "obs", "method", "policy", "value", "success", "run_id", "sources"]  # fmt: skip
 RUN_DIR_KEY = ["suite", "task", "variant", "seed", "run_id"]  # the columns that name one run directory
+CONTINUED_FROM = "continued_from"  # run.json: the shorter run a run was copied from to continue (kept on resume)
 
 
 def write_run_meta(run: RunSpec, directory: Path, sources: dict[str, str]) -> None:
@@ -42,10 +45,12 @@ def write_run_meta(run: RunSpec, directory: Path, sources: dict[str, str]) -> No
     if recorded is not None and (change := checkpoints_change(recorded, weights)):
         raise UsageError(f"'{directory}': {change}; restore that checkpoint to resume the run, or start afresh "
                          "in a new --out")  # fmt: skip
+    path = directory / "run.json"
+    kept = {k: v for k, v in (json.loads(path.read_text()) if path.is_file() else {}).items() if k == CONTINUED_FROM}
     directory.mkdir(parents=True, exist_ok=True)
     meta = {"suite": run.suite, "task": run.task, "variant": run.variant, "seed": run.seed,
-            "run_id": run.run_id, "sources": sources, "weights": weights, "commit": code_commit()}  # fmt: skip
-    atomic_write(directory / "run.json", json.dumps(meta, indent=2))
+            "run_id": run.run_id, "sources": sources, "weights": weights, "commit": code_commit(), **kept}  # fmt: skip
+    atomic_write(path, json.dumps(meta, indent=2))
 
 
 def recorded_weights(directory: Path) -> dict[str, dict[str, str]] | None:
@@ -76,7 +81,10 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
     run's, and its run.json says where it came from: the copy reads as if trained here, so a
     configuration two suites share is computed once. Frames are not part of a configuration, so
     one may be found at several lengths (fig2's 100k and 300k DrQ-v2): any that reaches this
-    bench's frames serves."""
+    bench's frames serves. A run found only shorter, finished and with its checkpoint, is copied
+    whole (replay and checkpoint too) for this bench to continue from where it stopped: the same
+    run as one trained to these frames in one go (tests/test_bench.py), its first frames computed
+    once."""
     found: dict[tuple[str, int, str], list[Path]] = {}
     for root in roots:
         for meta_path in sorted(Path(root).glob("**/run.json")):
@@ -88,17 +96,22 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
         target = run.directory(out)
         if (target / CHECKPOINT).exists() or is_finished(run, target):
             continue  # it resumes, or is done, where it is
-        long_enough = [s for s in found.get((run.task, run.seed, run.run_id), [])
-                       if s.resolve() != target.resolve() and last_eval_frame(s) >= run.config.frames]  # fmt: skip
-        if not long_enough:
-            continue
+        same = [s for s in found.get((run.task, run.seed, run.run_id), []) if s.resolve() != target.resolve()]
+        long_enough = [s for s in same if last_eval_frame(s) >= run.config.frames]
+        # finished at fewer frames (its config's), with the checkpoint it stopped at
+        shorter = [s for s in same if s not in long_enough and (s / CHECKPOINT).exists() and (s / CONFIG).exists()
+                   and last_eval_frame(s) >= json.loads((s / CONFIG).read_text())["frames"]]  # fmt: skip
         weights = checkpoint_weights(run.config.priors)  # the same spec may load other weights than then
-        changes = {s: reuse_change(s, weights) for s in long_enough}
+        changes = {s: reuse_change(s, weights) for s in long_enough or shorter}
         source = next((s for s, change in changes.items() if change is None), None)
         if source is None:
             if changes:
                 first, change = next(iter(changes.items()))
                 log(f"{run.label}: finished in {first}, not reused: {change}")
+            continue
+        if not long_enough:
+            continue_from(source, target, run)
+            log(f"{run.label}: finished at {last_eval_frame(source):,} frames in {source}, copied to continue")
             continue
         meta = json.loads((source / "run.json").read_text())
         evals = pd.read_csv(source / EVAL_CSV)
@@ -113,6 +126,17 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
         log(f"{run.label}: finished in {source}, copied")
         copied += 1
     return copied
+
+
+def continue_from(source: Path, target: Path, run: RunSpec) -> None:
+    """Copy the finished, shorter run `source` whole into `target` (nothing resumable is there: a
+    run with no checkpoint starts again), labelled with this run's suite and variant."""
+    if target.exists():
+        shutil.rmtree(target)
+    shutil.copytree(source, target, ignore=shutil.ignore_patterns(LOCK_FILE))
+    meta = json.loads((source / "run.json").read_text())
+    meta.update({"suite": run.suite, "variant": run.variant, CONTINUED_FROM: str(source)})
+    atomic_write(target / "run.json", json.dumps(meta, indent=2))
 
 
 def reuse_change(source: Path, weights: dict[str, dict[str, str]]) -> str | None:
