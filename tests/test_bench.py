@@ -26,6 +26,7 @@ from priorzoo.bench.monitor import BenchMonitor
 from priorzoo.bench.store import (
     RESULT_COLUMNS,
     collect,
+    finished_rows,
     is_finished,
     last_eval_frame,
     reuse_finished,
@@ -397,6 +398,13 @@ def test_reuse_continues_a_shorter_finished_run_from_its_checkpoint(reference, s
     go, its first frames not trained again."""
     frames, only = str(FRAMES + EVAL_EVERY), ("--variants", "DrQ-v2 (dense)")
     one_go, continued = tmp_path / "one-go", tmp_path / "continued"
+    (run,) = expand(load_suite(str(suites["tiny"])), "cpu", frames=int(frames), variants=("DrQ-v2 (dense)",))
+    # copied, not trained on yet (a bench stopped then): a run in progress, to `--finished` as to the bench
+    assert reuse_finished([run], tmp_path / "copied", [reference], log=lambda _: None) == 0
+    table = collect(tmp_path / "copied", [run])
+    assert table.frame.max() == FRAMES
+    with pytest.raises(UsageError, match="no run under"):
+        finished_rows(table, tmp_path / "copied")
     res = run_cli(*bench_args(suites["tiny"], one_go, "--frames", frames, *only), timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     res = run_cli(*bench_args(suites["tiny"], continued, "--frames", frames, *only, "--reuse", str(reference)),
@@ -404,7 +412,6 @@ def test_reuse_continues_a_shorter_finished_run_from_its_checkpoint(reference, s
     assert res.returncode == 0 and "copied to continue" in res.stdout, res.stdout + res.stderr[-2000:]
     pd.testing.assert_frame_equal(comparable(read_results(continued / "results.csv")),
                                   comparable(read_results(one_go / "results.csv")))  # fmt: skip
-    (run,) = expand(load_suite(str(suites["tiny"])), "cpu", frames=int(frames), variants=("DrQ-v2 (dense)",))
     # the first frames were not trained again: their episodes' rows are the source's, fps included
     source_rows, rows = (pd.read_csv(run.directory(d) / "train.csv") for d in (reference, continued))
     pd.testing.assert_frame_equal(rows[rows.frame <= FRAMES], source_rows)

@@ -76,10 +76,10 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
     """Copy into OUT the finished runs of other benches (`roots`, searched recursively) that have
     the same configuration (task, seed, run_id) as a run of this bench that is not started, or
     stopped short of this bench's frames with no checkpoint to resume from (a committed 100k run
-    asked for at 200k); returns how many. Rows past where a run of this bench's frames stops are
-    left out (a source extended to 200k frames is the same run at 100k), its config.json is this
-    run's, and its run.json says where it came from: the copy reads as if trained here, so a
-    configuration two suites share is computed once. Frames are not part of a configuration, so
+    asked for at 200k); returns how many (those copied to continue, below, aside). Rows past
+    where a run of this bench's frames stops are left out (a source extended to 200k frames is the
+    same run at 100k), its config.json is this run's, and its run.json says where it came from:
+    the copy reads as if trained here, so a configuration two suites share is computed once. Frames are not part of a configuration, so
     one may be found at several lengths (fig2's 100k and 300k DrQ-v2): any that reaches this
     bench's frames serves. A run found only shorter, finished and with its checkpoint, is copied
     whole (replay and checkpoint too) for this bench to continue from where it stopped: the same
@@ -134,6 +134,7 @@ def continue_from(source: Path, target: Path, run: RunSpec) -> None:
     if target.exists():
         shutil.rmtree(target)
     shutil.copytree(source, target, ignore=shutil.ignore_patterns(LOCK_FILE))
+    atomic_write(target / CONFIG, run.config.dumps())  # its frames: not finished until it trains on
     meta = json.loads((source / "run.json").read_text())
     meta.update({"suite": run.suite, "variant": run.variant, CONTINUED_FROM: str(source)})
     atomic_write(target / "run.json", json.dumps(meta, indent=2))
