@@ -79,12 +79,12 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
     asked for at 200k); returns how many (those copied to continue, below, aside). Rows past
     where a run of this bench's frames stops are left out (a source extended to 200k frames is the
     same run at 100k), its config.json is this run's, and its run.json says where it came from:
-    the copy reads as if trained here, so a configuration two suites share is computed once. Frames are not part of a configuration, so
-    one may be found at several lengths (fig2's 100k and 300k DrQ-v2): any that reaches this
-    bench's frames serves. A run found only shorter, finished and with its checkpoint, is copied
-    whole (replay and checkpoint too) for this bench to continue from where it stopped: the same
-    run as one trained to these frames in one go (tests/test_bench.py), its first frames computed
-    once."""
+    the copy reads as if trained here, so a configuration two suites share is computed once.
+    Frames are not part of a configuration, so one may be found at several lengths (fig2's 100k
+    and 300k DrQ-v2): any that reaches this bench's frames serves. A run found only shorter,
+    finished and with its checkpoint, is copied whole (replay and checkpoint too) for this bench
+    to continue from where it stopped: the same run as one trained to these frames in one go
+    (tests/test_bench.py), its first frames computed once."""
     found: dict[tuple[str, int, str], list[Path]] = {}
     for root in roots:
         for meta_path in sorted(Path(root).glob("**/run.json")):

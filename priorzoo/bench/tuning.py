@@ -35,10 +35,10 @@ TUNING_SCALE = "cpu"  # presets are chosen for the state agent; `paper` stays th
 
 
 def run_scores(table: pd.DataFrame, runs: list[RunSpec]) -> pd.DataFrame:
-    """One row per expected run: variant, method, task, seed, whether it reached its frames, and
-    for a run that did its last frame, `auc` (mean success over the evaluations after frame 0) and
-    `final`; a run in progress or not started: frame -1, no scores, so that the selection made
-    while a bench runs is the one its finished runs alone give (what a commit of them holds).
+    """One row per expected run: variant, method, task, seed, whether it reached its frames and,
+    if it did, its last frame, `auc` (mean success over the evaluations after frame 0) and
+    `final`; a run in progress or not started gets frame -1 and no scores, so that the selection
+    made while a bench runs is the one its finished runs alone give (what a commit of them holds).
     `table`: the runs' evaluations (priorzoo.bench.store.collect: current configurations only)."""
     key = ["task", "variant", "seed"]
     evals = table[table.frame > 0]
