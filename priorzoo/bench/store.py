@@ -67,6 +67,12 @@ def last_eval_frame(directory: Path) -> int:
     return int(ev.frame.max()) if ev is not None and len(ev) > 0 else -1
 
 
+def configured_frames(directory: Path) -> int | None:
+    """The frames a run directory's config.json asks for; None without one."""
+    path = directory / CONFIG
+    return json.loads(path.read_text())["frames"] if path.is_file() else None
+
+
 def is_finished(run: RunSpec, directory: Path) -> bool:
     """Its last evaluation is at (or past) the requested frames."""
     return last_eval_frame(directory) >= run.config.frames
@@ -96,11 +102,12 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
         target = run.directory(out)
         if (target / CHECKPOINT).exists() or is_finished(run, target):
             continue  # it resumes, or is done, where it is
-        same = [s for s in found.get((run.task, run.seed, run.run_id), []) if s.resolve() != target.resolve()]
-        long_enough = [s for s in same if last_eval_frame(s) >= run.config.frames]
+        reached = {s: last_eval_frame(s) for s in found.get((run.task, run.seed, run.run_id), [])
+                   if s.resolve() != target.resolve()}  # fmt: skip
+        long_enough = [s for s, frame in reached.items() if frame >= run.config.frames]
         # finished at fewer frames (its config's), with the checkpoint it stopped at
-        shorter = [s for s in same if s not in long_enough and (s / CHECKPOINT).exists() and (s / CONFIG).exists()
-                   and last_eval_frame(s) >= json.loads((s / CONFIG).read_text())["frames"]]  # fmt: skip
+        shorter = [s for s, frame in reached.items() if s not in long_enough and (s / CHECKPOINT).exists()
+                   and (frames := configured_frames(s)) is not None and frame >= frames]  # fmt: skip
         weights = checkpoint_weights(run.config.priors)  # the same spec may load other weights than then
         changes = {s: reuse_change(s, weights) for s in long_enough or shorter}
         source = next((s for s, change in changes.items() if change is None), None)
@@ -111,7 +118,7 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
             continue
         if not long_enough:
             continue_from(source, target, run)
-            log(f"{run.label}: finished at {last_eval_frame(source):,} frames in {source}, copied to continue")
+            log(f"{run.label}: finished at {reached[source]:,} frames in {source}, copied to continue")
             continue
         meta = json.loads((source / "run.json").read_text())
         evals = pd.read_csv(source / EVAL_CSV)
@@ -216,8 +223,8 @@ def finished_rows(table: pd.DataFrame, folder: Path) -> pd.DataFrame:
     progress would pull its variant's seed mean down at the frames it has not reached yet)."""
     keep = []
     for key, rows in table.groupby(RUN_DIR_KEY, sort=False):
-        config = run_directory(folder, *key) / CONFIG
-        if config.is_file() and rows.frame.max() >= json.loads(config.read_text())["frames"]:
+        frames = configured_frames(run_directory(folder, *key))
+        if frames is not None and rows.frame.max() >= frames:
             keep.append(rows)
     if not keep:
         raise UsageError(f"no run under '{folder}' has reached its frames yet (leave out --finished to see them)")

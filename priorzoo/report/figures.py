@@ -206,8 +206,8 @@ def plot_curves(results: pd.DataFrame, prior_lines: pd.DataFrame | None = None, 
 def coinciding_segments(mean: pd.Series, above: Sequence[pd.Series]) -> list[tuple[list, int]]:
     """The segments of one curve (`mean`: success by frame) that run under curves drawn above it
     (within COINCIDE at both ends), each as ([(x0, y0), (x1, y1)], how many curves it runs under)."""
-    out = []
-    for (x0, y0), (x1, y1) in zip(mean.items(), list(mean.items())[1:]):
+    out, points = [], list(mean.items())
+    for (x0, y0), (x1, y1) in zip(points, points[1:]):
         k = sum(x0 in a.index and x1 in a.index and abs(a[x0] - y0) < COINCIDE and abs(a[x1] - y1) < COINCIDE
                 for a in above)  # fmt: skip
         if k:
