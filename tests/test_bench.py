@@ -759,6 +759,25 @@ def test_monitor_table_and_lines(suites, tmp_path):
     assert "1/6 runs done, 0 running, 5 queued" in text and "no policy prior" in text and "50%" in text
 
 
+def test_monitor_does_not_repeat_evaluations_already_on_disk(suites, tmp_path):
+    """A resumed or continued run's earlier evaluations were reported by the bench that made them:
+    only the ones after them are printed, while the table shows the last one at once."""
+    runs = expand(load_suite(str(suites["tiny"])), "cpu")
+    a = runs[0].directory(tmp_path)
+    a.mkdir(parents=True)
+    header = "frame,step,episode,success_rate,return,wall_time\n"
+    (a / "eval.csv").write_text(header + "0,0,0,0.0,1.5,0.0\n500,252,4,0.5,20.0,3.0\n")
+    lines = []
+    monitor = BenchMonitor(runs, tmp_path, live=False, log=lines.append)
+    assert monitor.views[runs[0].label].success == 0.5
+    monitor.poll()
+    assert lines == []
+    with open(a / "eval.csv", "a") as f:
+        f.write("1000,504,8,1.0,30.0,6.0\n")
+    monitor.poll()
+    assert lines == [f"[{runs[0].label}] frame 1000/{FRAMES}  success 100%  return 30.0"]
+
+
 def test_policy_priors_used_are_measured_alone(reference):
     """The figure's dashed lines: every policy prior a run used (here FAC's), executed alone."""
     lines = pd.read_csv(reference / "prior_lines.csv")

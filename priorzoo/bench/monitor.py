@@ -9,7 +9,8 @@ eval.csv (rewritten at every evaluation). Files need no channel between processe
 the same for the local pool and for Ray workers on other machines (which share --out anyway),
 keeps working when a worker dies, and needs no hook in the trainer. A run resumed after a kill
 rewrites the episode files since its last checkpoint, so until it passes them it shows the frame
-it had reached, not the one it is redoing.
+it had reached, not the one it is redoing; the evaluations it already had when the bench started
+(a resumed run, or one continued from a shorter run) are not printed again.
 
 Plain lines (stdout not a terminal, e.g. CI logs): one per evaluation of any run, and the
 executor's line for each finished run; nothing is redrawn, so the log reads top to bottom.
@@ -40,7 +41,7 @@ class RunView:
     directory: Path
     state: str = "queued"  # queued, running, done, failed
     episodes: int = 0  # episode files on disk
-    evals: int = 0  # rows of eval.csv read so far
+    shown: int = -1  # the last evaluation's frame already reported (or there when the bench started)
     success: float | None = None  # its latest evaluation's success rate
     fps: float | None = None  # frames per second since this bench first saw it progress
     _stamps: tuple = ()  # (eval.csv, replay/) modification times when last polled
@@ -51,6 +52,18 @@ class RunView:
         self._horizon = get_task(self.run.task).horizon  # every episode runs the full horizon
         self.episodes = self._count_episodes()
         self._stamps = self._mtimes()
+        self._new_evaluations()  # those already on disk are not new
+
+    def _new_evaluations(self) -> list[dict]:
+        try:
+            with open(self.directory / EVAL_CSV, newline="") as f:
+                rows = list(csv.DictReader(f))
+        except FileNotFoundError:
+            return []
+        new = [r for r in rows if int(r["frame"]) > self.shown]
+        if rows:
+            self.success, self.shown = float(rows[-1]["success_rate"]), max(self.shown, int(rows[-1]["frame"]))
+        return new
 
     @property
     def frame(self) -> int:
@@ -83,15 +96,7 @@ class RunView:
             self._first = (now, self.frame)
         elif now > self._first[0] and self.frame > self._first[1]:
             self.fps = (self.frame - self._first[1]) / (now - self._first[0])
-        try:
-            with open(self.directory / EVAL_CSV, newline="") as f:
-                rows = list(csv.DictReader(f))
-        except FileNotFoundError:
-            return []
-        new, self.evals = rows[self.evals :], len(rows)
-        if rows:
-            self.success = float(rows[-1]["success_rate"])
-        return new
+        return self._new_evaluations()
 
 
 def duration(seconds: float | None) -> str:
