@@ -488,6 +488,9 @@ def test_unknown_names_are_one_line_errors(suites):
     one_line_error(e, "task 'drawer-clos'", "did you mean 'drawer-close'")
 
 
+FIGURE = '[[figures]]\nname = "{}"\nvariants = [{}]\n'
+
+
 def test_suite_mistakes(tmp_path):
     """Mistakes in a suite file or the bench's options: one line each, no traceback."""
     cases = {
@@ -499,6 +502,10 @@ def test_suite_mistakes(tmp_path):
         "unknown scale": (suite_toml().replace("[scales.paper", "[scales.gpu"), "unknown scale 'gpu' in suite"),
         "bad key": (suite_toml(variants={"FAC": 'prior = ["policy=none"]\n'}), "malformed"),
         "bad method": (suite_toml(variants={"FAC": 'method = "drqv3"\n'}), "did you mean 'drqv2'"),
+        "figure of no variant": (suite_toml() + FIGURE.format("mine", '"FAC", "no polcy"'),
+                                 "unknown variant 'no polcy' in suite 'tiny' ([[figures]] 'mine')"),
+        "figure twice": (suite_toml() + FIGURE.format("Mine", '"FAC"') + FIGURE.format("mine", '"FAC"'),
+                         "two [[figures]] named alike: 'Mine' and 'mine'"),
     }
     for name, (text, words) in cases.items():
         path = tmp_path / f"{name.replace(' ', '-')}.toml"

@@ -224,6 +224,28 @@ def test_write_report_several_suites(tmp_path):
     assert set(zip(imp.suite, imp.x, imp.y)) == {("fig2", "A", "B"), ("fig2", "B", "A"), ("fig3", "A", "C"), ("fig3", "C", "A")}
 
 
+def test_a_suites_figures_draw_their_variants_apart(tmp_path, results, monkeypatch):
+    """A suite's [[figures]]: curves-<name> holds only its variants (and its suite's title), beside
+    the figure of all; a figure none of whose variants has runs yet is left out."""
+    import priorzoo.report.report as report
+
+    legends = {}
+    save = report.save_figure
+
+    def recording_save(fig, path):
+        legends[path.name] = ([t.get_text() for t in fig.legends[0].get_texts()], fig.get_suptitle())
+        save(fig, path)
+
+    monkeypatch.setattr(report, "save_figure", recording_save)
+    figures = {"first two": ["B", "A"], "not run yet": ["absent"]}
+    text = write_report(results, tmp_path, n_boot=200, title="tiny", figures=figures).read_text()
+    names, title = legends["curves-first-two"]
+    assert [n for n in names if n in ("A", "B", "C")] == ["A", "B"] and title.startswith("tiny: first two")
+    assert "C" in legends["curves"][0] and set(legends) == {"curves", "curves-first-two"}
+    assert "### first two" in text and "](curves-first-two.png)" in text and "not run yet" not in text
+    assert (tmp_path / "curves-first-two.png").is_file() and (tmp_path / "curves-first-two.pdf").is_file()
+
+
 def test_every_prior_line_has_its_own_style(results):
     styles = prior_line_styles([f"p{i}" for i in range(30)])
     assert len(set(styles.values())) == 30

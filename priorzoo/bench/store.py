@@ -245,16 +245,17 @@ def write_bench_report(results: Path, meta: dict | None = None, out: Path | None
     if finished:
         table = finished_rows(table, folder)
     order = []  # variants in their suite's order (the table itself is sorted by name)
-    sweep = None  # a single suite's [sweep], if it has one
+    sweep, figures = None, None  # a single suite's [sweep] and [[figures]], if it has them
     for name in table.suite.unique():
         try:
             suite = load_suite(name)
         except UsageError:  # a suite file that is no longer around: keep the table's order
             continue
         order += [v.name for v in suite.variants]
-        if suite.sweep is not None and table.suite.nunique() == 1:
-            sweep = (suite.sweep.label, suite.sweep.values)
+        if table.suite.nunique() == 1:
+            sweep = (suite.sweep.label, suite.sweep.values) if suite.sweep is not None else None
+            figures = suite.figures
     order += [v for v in table.variant.unique() if v not in order]
     full = {**collect_meta(" ".join(["priorzoo", *sys.argv[1:]])), **(meta or {})}
     return write_report(table, out or folder / "report", prior_lines=prior_lines(folder), meta=full,
-                        variant_order=order, filmed=filmed_runs(folder, table), sweep=sweep)  # fmt: skip
+                        variant_order=order, filmed=filmed_runs(folder, table), sweep=sweep, figures=figures)  # fmt: skip

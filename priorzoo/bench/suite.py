@@ -16,6 +16,8 @@
     spec = "policy=expert"          # (every policy prior a run uses gets its line anyway)
     [sweep]                         # variants that differ in one number: drawn against it
     label = "noise (%)"; values = { "discretized" = 0, "discretized-50" = 50 }
+    [[figures]]                     # some variants again in a curves figure of their own
+    name = "learned value"; variants = ["FAC (learned value)", "no policy (learned value)"]
 
 A scale may also set eval_every, eval_episodes and any other TrainConfig field under `train`.
 Priors of FAC variants resolve in this order, later wins: the method's defaults, the suite's
@@ -99,6 +101,7 @@ class Suite:
     lines: tuple[str, ...] = ()
     sweep: Sweep | None = None
     tuning: Tuning | None = None
+    figures: dict[str, tuple[str, ...]] = field(default_factory=dict)  # figure name -> its variants
 
 
 @dataclass(frozen=True)
@@ -172,9 +175,10 @@ def load_suite(name_or_path: str) -> Suite:
         sweep = Sweep(raw["sweep"]["label"], dict(raw["sweep"]["values"])) if "sweep" in raw else None
         tuning = (Tuning(raw["tuning"]["rule"], {k: tuple(v) for k, v in raw["tuning"]["choose"].items()})
                   if "tuning" in raw else None)  # fmt: skip
+        figures = {f["name"]: tuple(f["variants"]) for f in raw.get("figures", ())}
         suite = Suite(raw.get("name", path.stem), raw.get("description", ""), scales, variants,
                       tuple(map(parse_spec, raw.get("defaults", {}).get("priors", ()))),
-                      tuple(line["spec"] for line in raw.get("lines", ())), sweep, tuning)  # fmt: skip
+                      tuple(line["spec"] for line in raw.get("lines", ())), sweep, tuning, figures)  # fmt: skip
     except (KeyError, TypeError) as e:
         raise UsageError(f"suite file '{path}' is malformed: {e}") from None
     for scale_name, scale in suite.scales.items():
@@ -198,6 +202,16 @@ def load_suite(name_or_path: str) -> Suite:
                           where=f"in suite '{suite.name}' ([sweep] values)")  # fmt: skip
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise UsageError(f"suite '{suite.name}', [sweep] value of '{name}' must be a number, got {value!r}")
+    stems: dict[str, str] = {}  # figure slug -> name: each figure needs a file of its own
+    for figure, names in suite.figures.items():
+        if variant_slug(figure) in stems:
+            raise UsageError(f"suite '{suite.name}' has two [[figures]] named alike: '{stems[variant_slug(figure)]}' "
+                             f"and '{figure}' (their files would collide)")  # fmt: skip
+        stems[variant_slug(figure)] = figure
+        for name in names:
+            if name not in [v.name for v in suite.variants]:
+                raise unknown("variant", name, [v.name for v in suite.variants],
+                              where=f"in suite '{suite.name}' ([[figures]] '{figure}')")  # fmt: skip
     seen: dict[str, str] = {}  # variant slug -> name: each variant needs a directory of its own
     for v in suite.variants:
         if "," in v.name:  # `--variants a,b` could never name it

@@ -5,7 +5,8 @@
 writes, into `out_dir`:
 
     curves.png / curves.pdf              success-rate curves (plus curves-<suite>.png/.pdf per suite
-                                         when the table holds several suites)
+                                         when the table holds several suites, and
+                                         curves-<figure>.png/.pdf per figure of `figures`)
     frames_to_threshold.md / .csv        first frame the seed-mean success reaches 100% and 90%
     final_success.md / .csv              per task and variant: final success, mean over seeds + CI
     aggregates.md / .csv                 IQM and mean across tasks of the final success, with CIs
@@ -346,14 +347,17 @@ def write_report(results: pd.DataFrame, out_dir: Path, prior_lines: pd.DataFrame
                  meta: dict | None = None, *, variant_order: Sequence[str] | None = None,
                  frame: int | None = None, n_boot: int = 10_000, seed: int = 0,
                  title: str | None = None, filmed: pd.DataFrame | None = None,
-                 sweep: tuple[str, dict[str, float]] | None = None) -> Path:  # fmt: skip
+                 sweep: tuple[str, dict[str, float]] | None = None,
+                 figures: dict[str, Sequence[str]] | None = None) -> Path:  # fmt: skip
     """Write the figures, tables and README.md into `out_dir`; returns the README's path.
     `meta`: provenance shown at the top (command, commit, hardware, date, scale, and any other
     key; see `collect_meta`). `frame`: compare final success at this budget instead of each run's
     last evaluation. `variant_order`: legend and table order (default: first appearance).
     `filmed`: one run directory per suite, task and variant (columns suite, task, variant, seed,
     directory) whose evaluation videos the report shows as stills. `sweep` (label, {variant:
-    value}): also draw those variants against their value (priorzoo.report.sweep)."""
+    value}): also draw those variants against their value (priorzoo.report.sweep). `figures`
+    ({name: variants}): also draw those variants in a curves figure of their own (a suite's
+    [[figures]]; one without runs yet is left out)."""
     df = validate_results(results)
     pl = validate_prior_lines(prior_lines)
     out_dir = writable_dir(Path(out_dir), "report directory")
@@ -363,13 +367,16 @@ def write_report(results: pd.DataFrame, out_dir: Path, prior_lines: pd.DataFrame
 
     curves = curve_summary(df, n_boot=max(1000, n_boot // 5), seed=seed)
     colors = variant_colors(variants)  # the same colour for a variant in every figure
-    figs = {"curves": (df, None)}
+    figs = {"curves": (df, title)}
     if len(suites) > 1:
         figs.update({f"curves-{_slug(s)}": (df[df["suite"] == s], s) for s in suites})
-    for stem, (sub, suite) in figs.items():
-        sub_curves = curves if suite is None else curves[curves["suite"] == suite]
-        fig = plot_curves(sub, pl, curves=sub_curves, variant_order=variants, colors=colors, seed=seed,
-                          title=suite or title)  # fmt: skip
+    drawn = {name: names for name, names in (figures or {}).items() if df["variant"].isin(names).any()}
+    figs.update({f"curves-{_slug(name)}": (df[df["variant"].isin(names)], f"{title or ', '.join(suites)}: {name}")
+                 for name, names in drawn.items()})  # fmt: skip
+    for stem, (sub, fig_title) in figs.items():
+        keys = curves.set_index(["suite", "variant"]).index.isin(list(zip(sub["suite"], sub["variant"])))
+        fig = plot_curves(sub, pl, curves=curves[keys], variant_order=variants, colors=colors, seed=seed,
+                          title=fig_title)  # fmt: skip
         save_figure(fig, out_dir / stem)
 
     ft = frames_to_threshold(df, THRESHOLDS)
@@ -398,7 +405,7 @@ def write_report(results: pd.DataFrame, out_dir: Path, prior_lines: pd.DataFrame
     videos_md = _videos_md(filmed, out_dir, suites, variants)
     sweep_md = _sweep_md(df, pl, out_dir, sweep, n_boot, seed) if sweep is not None else None
     readme = out_dir / "README.md"
-    sections = (df, pl, meta or {}, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, title)
+    sections = (df, pl, meta or {}, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, title, list(drawn))
     readme.write_text(_readme(*sections, videos_md, sweep_md))
     page = _readme(*sections, _videos_md(filmed, out_dir, suites, variants, html=True), sweep_md, html=True)
     (out_dir / "index.html").write_text(_html(page, title or f"Benchmark report: {', '.join(suites)}"))
@@ -449,7 +456,7 @@ def _sweep_md(df: pd.DataFrame, pl: pd.DataFrame | None, out_dir: Path, sweep: t
             f"{', '.join(tasks)}. [PDF](sweep.pdf), [CSV](sweep.csv)\n\n{_md(shown)}")
 
 
-def _readme(df, pl, meta, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, title, videos_md=None,
+def _readme(df, pl, meta, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, title, figures, videos_md=None,
             sweep_md=None, html: bool = False) -> str:  # fmt: skip
     """The report in Markdown; `html`: the text of index.html instead (videos inline, not stills)."""
     n_runs = len(df[["suite", "task", "variant", "seed"]].drop_duplicates())
@@ -483,6 +490,9 @@ def _readme(df, pl, meta, suites, variants, ft_md, fs_md, ag_md, imp_md, frame, 
         for s in suites:
             L += [f"### {_escape(s)}", "", f"![Success-rate curves, {_escape(s)}](curves-{_slug(s)}.png)",
                   "", f"[PDF](curves-{_slug(s)}.pdf)", ""]  # fmt: skip
+    for name in figures:
+        L += [f"### {_escape(name)}", "", f"![Success-rate curves, {_escape(name)}](curves-{_slug(name)}.png)",
+              "", f"[PDF](curves-{_slug(name)}.pdf)", ""]  # fmt: skip
 
     if videos_md:
         L += ["## Evaluation videos", "", "The filmed episode (the first of each evaluation) of one seed per task and "
