@@ -1,8 +1,9 @@
 """Stage a reproduction's finished runs for a commit, while its bench may still be running:
 
-    .venv/bin/python scripts/stage_finished.py reports/fig2 [reports/fig5 ...]
+    .venv/bin/python scripts/stage_finished.py [reports/fig2 reports/fig5 ...]
 
-For each bench directory: results.csv is cut down to the runs that reached their frames (the
+With no directory named: every figure's directory that `priorzoo claims` reads, so that the claims
+rendered next count exactly the runs the commit holds. For each bench directory: results.csv is cut down to the runs that reached their frames (the
 bench writes every run's rows, those in progress too, whose directories are not committed), and
 `git add -f` stages it with each finished run's config.json, eval.csv, train.csv and run.json
 (never its replay, checkpoint or videos). Then commit, and render the report from the same runs:
@@ -40,11 +41,16 @@ def stage(folder: Path) -> int:
     return len(runs)
 
 
+def claims_folders(reports: Path = Path("reports")) -> list[Path]:
+    """The bench directories `priorzoo claims` reads that exist here."""
+    from priorzoo.bench.claims import CLAIMS
+
+    return [reports / f for f in sorted({c.figure for c in CLAIMS}) if (reports / f / "results.csv").is_file()]
+
+
 if __name__ == "__main__":
-    if len(sys.argv) < 2:
-        sys.exit(__doc__.strip().splitlines()[2].strip())
     try:
-        for arg in sys.argv[1:]:
-            print(f"{arg}: {stage(Path(arg))} finished runs staged")
+        for folder in [Path(a) for a in sys.argv[1:]] or claims_folders():
+            print(f"{folder}: {stage(folder)} finished runs staged")
     except UsageError as e:
         sys.exit(f"error: {e}")

@@ -1159,6 +1159,15 @@ def test_stage_finished_stages_the_finished_runs_and_cuts_the_table(reference, t
     table = read_results(bench / "results.csv")
     in_progress = json.loads((unfinished.parent / "run.json").read_text())["run_id"]
     assert table.run_id.nunique() == 2 and in_progress not in set(table.run_id)
+    # no directory named: the figures' directories the claims read (here only fig2 exists)
+    shutil.copytree(bench, repo / "reports" / "fig2")
+    subprocess.run(["git", "reset", "-q"], cwd=repo, check=True)
+    res = subprocess.run([sys.executable, str(script)], cwd=repo, env=subprocess_env(),
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert res.returncode == 0 and res.stdout.splitlines() == ["reports/fig2: 2 finished runs staged"], res
+    staged = subprocess.run(["git", "diff", "--cached", "--name-only"], cwd=repo, capture_output=True, text=True,
+                            check=True).stdout.split()  # fmt: skip
+    assert sorted(staged) == sorted(p.replace("reports/bench/", "reports/fig2/") for p in expected)
     res = subprocess.run([sys.executable, str(script), "reports/nowhere"], cwd=repo, env=subprocess_env(),
                          capture_output=True, text=True, timeout=60)  # fmt: skip
     assert res.returncode == 1 and res.stderr.strip().splitlines() == [
