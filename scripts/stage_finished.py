@@ -2,11 +2,12 @@
 
     .venv/bin/python scripts/stage_finished.py [reports/fig2 reports/fig5 ...]
 
-With no directory named: every figure's directory that `priorzoo claims` reads, so that the claims
-rendered next count exactly the runs the commit holds. For each bench directory: results.csv is cut down to the runs that reached their frames (the
-bench writes every run's rows, those in progress too, whose directories are not committed), and
-`git add -f` stages it with each finished run's config.json, eval.csv, train.csv and run.json
-(never its replay, checkpoint or videos). Then commit, and render the report from the same runs:
+With no directory named: every figure's directory that `priorzoo claims` reads, so that the
+claims rendered next count exactly the runs the commit holds. For each bench directory:
+results.csv is cut down to the runs that reached their frames (the bench writes every run's rows,
+those in progress too, whose directories are not committed), and `git add -f` stages it with each
+finished run's config.json, eval.csv, train.csv and run.json (never its replay, checkpoint or
+videos). Then commit, and render the report from the same runs:
 `priorzoo figures DIR --finished --out DIR/report`.
 """
 
