@@ -35,6 +35,7 @@ import hashlib
 import json
 import re
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -197,32 +198,37 @@ def load_suite(name_or_path: str) -> Suite:
             if key not in TRAIN_SETTINGS:
                 raise unknown("train setting", key, TRAIN_SETTINGS, where=f"in suite '{suite.name}' (variant '{v.name}')")
     for name, value in (suite.sweep.values if suite.sweep else {}).items():
-        if name not in [v.name for v in suite.variants]:
-            raise unknown("variant", name, [v.name for v in suite.variants],
-                          where=f"in suite '{suite.name}' ([sweep] values)")  # fmt: skip
+        check_variant(suite, name, f"in suite '{suite.name}' ([sweep] values)")
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise UsageError(f"suite '{suite.name}', [sweep] value of '{name}' must be a number, got {value!r}")
-    stems: dict[str, str] = {}  # figure slug -> name: each figure needs a file of its own
+    check_distinct(suite, suite.figures, "[[figures]]", "their files would collide")
     for figure, names in suite.figures.items():
-        if variant_slug(figure) in stems:
-            raise UsageError(f"suite '{suite.name}' has two [[figures]] named alike: '{stems[variant_slug(figure)]}' "
-                             f"and '{figure}' (their files would collide)")  # fmt: skip
-        stems[variant_slug(figure)] = figure
         for name in names:
-            if name not in [v.name for v in suite.variants]:
-                raise unknown("variant", name, [v.name for v in suite.variants],
-                              where=f"in suite '{suite.name}' ([[figures]] '{figure}')")  # fmt: skip
-    seen: dict[str, str] = {}  # variant slug -> name: each variant needs a directory of its own
+            check_variant(suite, name, f"in suite '{suite.name}' ([[figures]] '{figure}')")
     for v in suite.variants:
         if "," in v.name:  # `--variants a,b` could never name it
             raise UsageError(f"suite '{suite.name}': variant name '{v.name}' has a comma (--variants splits on them)")
-        if variant_slug(v.name) in seen:
-            raise UsageError(f"suite '{suite.name}' has two variants named alike: '{seen[variant_slug(v.name)]}' "
-                             f"and '{v.name}' (their run directories would collide)")  # fmt: skip
-        seen[variant_slug(v.name)] = v.name
+    check_distinct(suite, [v.name for v in suite.variants], "variants", "their run directories would collide")
     if suite.tuning is not None:
         check_tuning(suite)
     return suite
+
+
+def check_variant(suite: Suite, name: str, where: str) -> None:
+    """`name`, used by another table of the suite, must be one of its variants."""
+    names = [v.name for v in suite.variants]
+    if name not in names:
+        raise unknown("variant", name, names, where=where)
+
+
+def check_distinct(suite: Suite, names: Iterable[str], what: str, clash: str) -> None:
+    """Names with one slug would share a file or directory: one line naming both."""
+    seen: dict[str, str] = {}  # slug -> name
+    for name in names:
+        if variant_slug(name) in seen:
+            raise UsageError(f"suite '{suite.name}' has two {what} named alike: '{seen[variant_slug(name)]}' "
+                             f"and '{name}' ({clash})")  # fmt: skip
+        seen[variant_slug(name)] = name
 
 
 # how a tuning suite picks a winner, by name (priorzoo.bench.tuning computes it)
@@ -263,8 +269,7 @@ def check_tuning(suite: Suite) -> None:
             raise UsageError(f"{where}: [tuning.choose] key '{key}' must be METHOD.PRESET, e.g. fac.cpu")
         get_method(method)
         for name in names:
-            if name not in [v.name for v in suite.variants]:
-                raise unknown("variant", name, [v.name for v in suite.variants], where=f"in {where} ('{key}')")
+            check_variant(suite, name, f"in {where} ('{key}')")
             if name not in by_method.get(method, ()):
                 raise UsageError(f"{where}: '{key}' is chosen among the variants of method '{method}', "
                                  f"but '{name}' runs another method")  # fmt: skip
