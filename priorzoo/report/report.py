@@ -373,8 +373,9 @@ def write_report(results: pd.DataFrame, out_dir: Path, prior_lines: pd.DataFrame
     drawn = {name: names for name, names in (figures or {}).items() if df["variant"].isin(names).any()}
     figs.update({f"curves-{_slug(name)}": (df[df["variant"].isin(names)], f"{title or ', '.join(suites)}: {name}")
                  for name, names in drawn.items()})  # fmt: skip
+    curve_index = curves.set_index(["suite", "variant"]).index
     for stem, (sub, fig_title) in figs.items():
-        keys = curves.set_index(["suite", "variant"]).index.isin(list(zip(sub["suite"], sub["variant"])))
+        keys = curve_index.isin(list(zip(sub["suite"], sub["variant"])))
         fig = plot_curves(sub, pl, curves=curves[keys], variant_order=variants, colors=colors, seed=seed,
                           title=fig_title)  # fmt: skip
         save_figure(fig, out_dir / stem)
