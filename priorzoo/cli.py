@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import functools
 import inspect
 import sys
@@ -56,6 +57,10 @@ SlurmGpusOpt = Annotated[int, typer.Option(help="GPUs per array task", callback=
 SlurmSbatchOpt = Annotated[Optional[list[str]], typer.Option(metavar="KEY=VALUE",
                                                              help="another sbatch flag, e.g. account=rl (repeatable)")]
 DryRunOpt = Annotated[bool, typer.Option("--dry-run", help="list the runs and exit")]
+DropReplayOpt = Annotated[bool, typer.Option("--drop-replay",
+                                             help="delete each run's replay/ once it has finished (~0.5 GB a "
+                                                  "100k-frame state run; results and checkpoint stay): it can "
+                                                  "then not continue to more frames or calibrate an oracle value")]
 
 
 @app.command()
@@ -230,7 +235,8 @@ HARNESS = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=defau
                ("executor", ExecutorOpt, "local"), ("address", AddressOpt, None),
                ("slurm_cluster", SlurmClusterOpt, "slurm"), ("slurm_partition", SlurmPartitionOpt, None),
                ("slurm_time", SlurmTimeOpt, 240), ("slurm_cpus", SlurmCpusOpt, 2), ("slurm_gpus", SlurmGpusOpt, 0),
-               ("slurm_sbatch", SlurmSbatchOpt, None), ("dry_run", DryRunOpt, False), ("logger", LoggerOpt, None))]
+               ("slurm_sbatch", SlurmSbatchOpt, None), ("dry_run", DryRunOpt, False), ("logger", LoggerOpt, None),
+               ("drop_replay", DropReplayOpt, False))]
 
 
 def harness_options(command: Callable[..., None]) -> Callable[..., None]:
@@ -246,7 +252,7 @@ def harness_options(command: Callable[..., None]) -> Callable[..., None]:
                              h["slurm_gpus"], tuple(h["slurm_sbatch"] or ()))  # fmt: skip
         harness = {"device": h["device"], "workers": h["workers"], "group": h["group"], "executor": h["executor"],
                    "address": h["address"], "dry_run": h["dry_run"], "loggers": tuple(h["logger"] or ()),
-                   "slurm": slurm, "live": sys.stdout.isatty()}  # fmt: skip
+                   "slurm": slurm, "live": sys.stdout.isatty(), "drop_replay": h["drop_replay"]}  # fmt: skip
         command(**options, harness=harness)
 
     own = [p for p in inspect.signature(command).parameters.values() if p.name != "harness"]
@@ -406,6 +412,14 @@ def main(application: typer.Typer = app) -> None:
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
+    except OSError as e:
+        if e.errno != errno.ENOSPC:
+            raise
+        # files are written whole or not at all (priorzoo.files.atomic_write): what was there stays
+        where = f" writing '{e.filename}'" if e.filename else ""
+        print(f"error: no space left on the device{where}; free some and re-run the same command to resume "
+              "(a bench's finished runs need not keep their replay/: --drop-replay)", file=sys.stderr)  # fmt: skip
+        sys.exit(1)
     except typer.Exit as e:
         sys.exit(e.exit_code)
     except typer.TyperException as e:  # typer's own usage errors (unknown option, bad type, ...)

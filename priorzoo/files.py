@@ -5,6 +5,7 @@ bytes, and strict loading of weights (exact keys and shapes)."""
 from __future__ import annotations
 
 import csv
+import errno
 import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -29,6 +30,10 @@ def atomic_write(path: Path, data: str | bytes | Callable[[Path], None]) -> Path
         else:
             tmp.write_text(data)
         os.replace(tmp, path)
+    except OSError as e:
+        if e.errno == errno.ENOSPC:  # name the file meant, not its temporary (the CLI says this in one line)
+            raise OSError(e.errno, e.strerror, str(path)) from e
+        raise
     finally:
         tmp.unlink(missing_ok=True)
     return path

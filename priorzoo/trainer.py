@@ -366,7 +366,12 @@ class Trainer:
                 m.priors.load_state_dict(state["priors"])
             except UsageError as e:
                 raise UsageError(f"'{m.out}': {e}") from None
-            m.replay.load_episodes(m.out / REPLAY, state["replay_episodes"])
+            count = state["replay_episodes"]
+            if count and not m.replay.episode_path(m.out / REPLAY, count - 1).is_file():
+                raise UsageError(f"'{m.out}' cannot continue from its checkpoint: its replay/ is gone (a bench "
+                                 "run with --drop-replay deletes it once the run has finished); train it again "
+                                 "in a new directory")  # fmt: skip
+            m.replay.load_episodes(m.out / REPLAY, count)
             m.replay.rng.bit_generator.state = state["replay_rng"]
             self.agent.set_rng_state(state["torch_rng"], i)
             m.c = Counters(**state["counters"])

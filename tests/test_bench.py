@@ -37,7 +37,7 @@ from priorzoo.bench.suite import SCALES, available_suites, expand, load_suite
 from priorzoo.errors import UsageError
 from priorzoo.machine import usable_cpus
 from priorzoo.methods import PRESETS
-from priorzoo.rundir import CHECKPOINT
+from priorzoo.rundir import CHECKPOINT, REPLAY
 from priorzoo.tasks import PAPER_TASKS
 
 FRAMES, EVAL_EVERY = 1000, 500
@@ -419,6 +419,31 @@ def test_reuse_continues_a_shorter_finished_run_from_its_checkpoint(reference, s
     meta = json.loads((run.directory(continued) / "run.json").read_text())
     assert meta["continued_from"] == str(run.directory(reference))
     assert json.loads((run.directory(reference) / "config.json").read_text())["frames"] == FRAMES  # source untouched
+
+
+def test_drop_replay_deletes_a_finished_runs_replay_and_then_nothing_continues_it(reference, suites, tmp_path):
+    """--drop-replay: once a run has finished its replay/ is gone, its results are those of a bench
+    that keeps it, and its checkpoint stays. Asked for more frames, the run cannot continue from
+    that checkpoint: --reuse trains it from the start instead of copying it to continue, and in its
+    own bench the run fails with one line saying why."""
+    only, more = ("--variants", "DrQ-v2 (dense)"), ("--frames", str(FRAMES + EVAL_EVERY))
+    dropped = tmp_path / "dropped"
+    res = run_cli(*bench_args(suites["tiny"], dropped, *only, "--drop-replay"), timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    (run,) = expand(load_suite(str(suites["tiny"])), "cpu", variants=("DrQ-v2 (dense)",))
+    directory = run.directory(dropped)
+    assert not (directory / REPLAY).exists() and (directory / CHECKPOINT).is_file()
+    assert any(run.directory(reference).glob(f"{REPLAY}/*.npz"))  # kept without the flag
+    kept = comparable(read_results(reference / "results.csv"))
+    pd.testing.assert_frame_equal(comparable(read_results(dropped / "results.csv")),
+                                  kept[kept.variant == "DrQ-v2 (dense)"].reset_index(drop=True))  # fmt: skip
+    res = run_cli(*bench_args(suites["tiny"], tmp_path / "fresh", *only, *more, "--reuse", str(dropped)), timeout=300)
+    assert res.returncode == 0 and "not continued: its replay/ was dropped" in res.stdout, res.stdout + res.stderr[-2000:]
+    assert "copied to continue" not in res.stdout
+    assert last_eval_frame(run.directory(tmp_path / "fresh")) == FRAMES + EVAL_EVERY
+    res = run_cli(*bench_args(suites["tiny"], dropped, *only, *more), timeout=300)
+    assert res.returncode == 2 and "replay/ is gone" in res.stdout and "train it again" in res.stdout, \
+        res.stdout + res.stderr[-2000:]  # fmt: skip
 
 
 def test_a_run_trained_with_other_checkpoint_weights_is_neither_resumed_nor_reused(tmp_path):

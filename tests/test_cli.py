@@ -249,6 +249,37 @@ def test_ctrl_c_says_whether_rerunning_resumes(command, target, resumes, monkeyp
     assert ("re-run the same command to resume" in line) == resumes, line
 
 
+def test_a_full_disk_is_one_line_naming_the_file_and_keeps_what_was_written(tmp_path, monkeypatch, capsys):
+    """No space left: exit code 1 and one line naming the file that was being written (not its
+    temporary), no traceback; the file keeps its old content and no temporary is left behind."""
+    import errno
+
+    import typer
+
+    from priorzoo import cli
+    from priorzoo.files import atomic_write
+
+    target = tmp_path / "results.csv"
+    target.write_text("old")
+    app = typer.Typer()
+
+    @app.command()
+    def write() -> None:
+        atomic_write(target, "new")
+
+    def full(self, *args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(self))
+
+    monkeypatch.setattr(Path, "write_text", full)
+    monkeypatch.setattr("sys.argv", ["priorzoo"])
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(app)
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 1, exit_.value.code
+    assert line.startswith("error: no space left") and f"'{target}'" in line and "--drop-replay" in line, line
+    assert target.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["results.csv"]
+
+
 def test_a_timed_out_command_leaves_no_process_behind(tmp_path):
     """run_cli's runner kills a timed-out command's whole process group: a bench's workers (here
     a grandchild) do not go on beside the next tests."""

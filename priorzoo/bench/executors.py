@@ -30,7 +30,7 @@ from priorzoo.locks import DirLock
 from priorzoo.machine import usable_cpus
 from priorzoo.priors.registry import checkpoint_spec, local_checkpoint
 from priorzoo.priors.set import checkpoint_weights
-from priorzoo.rundir import checkpoint_frame
+from priorzoo.rundir import REPLAY, checkpoint_frame
 from priorzoo.tracking.loggers import Tracking
 
 EXECUTORS = ("local", "ray", "slurm")
@@ -251,14 +251,16 @@ class SlurmOptions:
 
 def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "local",
             address: str | None = None, log: Callable[[str], None] = print, loggers: tuple[str, ...] = (),
-            live: bool = False, group: int = 1, device: str = AUTO, slurm: SlurmOptions | None = None
-            ) -> int:  # fmt: skip
+            live: bool = False, group: int = 1, device: str = AUTO, slurm: SlurmOptions | None = None,
+            drop_replay: bool = False) -> int:  # fmt: skip
     """Run every unfinished run; returns how many failed. results.csv is refreshed as runs end.
     `live`: a live table of the runs (priorzoo.bench.monitor); else plain lines through `log`.
     `group`: at most this many runs that differ only in their seed train side by side in one
     worker (priorzoo.trainer.Trainer). `device`: where they train (`worker_devices`; on Ray and
     SLURM, the scheduler picks each task's GPU). `slurm`: how the slurm executor submits
-    (`workers` is then the most array tasks running at once)."""
+    (`workers` is then the most array tasks running at once). `drop_replay`: delete each run's
+    replay/ once it has finished (it can then neither continue to more frames nor calibrate an
+    oracle value; its results and checkpoint stay)."""
     if executor not in EXECUTORS:
         raise unknown("executor", executor, EXECUTORS)
     slurm = slurm or SlurmOptions()
@@ -293,11 +295,12 @@ def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "loca
     for text, sha in pins.items():
         log(f"{text} -> commit {sha} (the runs this bench starts load it; a resumed run keeps its own)")
     with BenchMonitor(todo, root, live, log) as monitor, StopRequest() as stop_request:
+        tally = _Tally(len(todo), runs, root, monitor, drop_replay)
         if executor == "slurm":
-            return _run_slurm(groups, runs, root, workers, slurm, monitor, pins, tuple(loggers), stop_request)
+            return _run_slurm(groups, runs, root, workers, slurm, tally, pins, tuple(loggers), stop_request)
         if executor == "ray":
-            return _run_ray(groups, runs, root, workers, address, monitor, pins, tuple(loggers), stop_request, chosen)
-        return _run_local(groups, runs, root, workers, monitor, pins, tuple(loggers), stop_request, devices)
+            return _run_ray(groups, runs, root, workers, address, tally, pins, tuple(loggers), stop_request, chosen)
+        return _run_local(groups, runs, root, workers, tally, pins, tuple(loggers), stop_request, devices)
 
 
 def _stop_workers(root: Path, monitor: BenchMonitor) -> None:
@@ -306,10 +309,11 @@ def _stop_workers(root: Path, monitor: BenchMonitor) -> None:
 
 
 class _Tally:
-    """Counts finished runs and reports each group's result through the monitor."""
+    """Counts finished runs and reports each group's result through the monitor; `drop_replay`:
+    deletes a finished run's replay/ (most of its disk: ~0.5 GB a 100k-frame state run)."""
 
-    def __init__(self, todo: int, runs: list[RunSpec], root: Path, monitor: BenchMonitor) -> None:
-        self.todo, self.runs, self.root, self.monitor = todo, runs, root, monitor
+    def __init__(self, todo: int, runs: list[RunSpec], root: Path, monitor: BenchMonitor, drop_replay: bool) -> None:
+        self.todo, self.runs, self.root, self.monitor, self.drop_replay = todo, runs, root, monitor, drop_replay
         self.done, self.failed, self.start = 0, 0, time.time()
 
     def group_done(self, group: list[RunSpec], result: Callable[[], list[str] | None]) -> None:
@@ -324,16 +328,18 @@ class _Tally:
             lines, ok = [f"{r.label}: FAILED ({type(e).__name__}: {first})" for r in group], False
         write_results(self.root, self.runs)
         for run, line in zip(group, lines):
+            if ok and self.drop_replay and is_finished(run, directory := run.directory(self.root)):
+                shutil.rmtree(directory / REPLAY, ignore_errors=True)
             self.done += 1
             self.failed += not ok
             self.monitor.finished(run, ok)
             self.monitor.log(f"[{self.done}/{self.todo}] {line}  ({time.time() - self.start:.0f}s)")
 
 
-def _run_local(groups, runs, root, workers, monitor, pins, loggers, stop_request, devices: list[str]) -> int:
+def _run_local(groups, runs, root, workers, tally, pins, loggers, stop_request, devices: list[str]) -> int:
     """One process per worker, each on its own device for life (MuJoCo makes its EGL display
     once per process), handed its next group when it is done with one."""
-    tally = _Tally(sum(map(len, groups)), runs, root, monitor)
+    monitor = tally.monitor
     threads = threads_per_worker(workers)
     queue, pending = list(groups), {}
     with contextlib.ExitStack() as stack:
@@ -376,7 +382,7 @@ def ray_runtime_env() -> dict:
                          "PYTHONPATH": f"{checkout}{os.pathsep}${{PYTHONPATH}}"}}  # fmt: skip
 
 
-def _run_ray(groups, runs, root, workers, address, monitor, pins, loggers, stop_request, device: torch.device) -> int:
+def _run_ray(groups, runs, root, workers, address, tally, pins, loggers, stop_request, device: torch.device) -> int:
     try:
         import ray
     except ImportError:
@@ -390,7 +396,7 @@ def _run_ray(groups, runs, root, workers, address, monitor, pins, loggers, stop_
     ray.init(address=address, ignore_reinit_error=True, log_to_driver=False, runtime_env=ray_runtime_env(), **local)
     remote = ray.remote(**ray_resources(device, threads, workers, ray.cluster_resources().get("GPU", 0)))(run_group)
     pending = {remote.remote(g, root, threads, pins, os.getcwd(), loggers, device.type): g for g in groups}
-    tally = _Tally(sum(map(len, groups)), runs, root, monitor)
+    monitor = tally.monitor
     while pending:
         if stop_request.asked:  # Ray's workers are not in our process group: only the stop file tells them
             _stop_workers(root, monitor)
@@ -420,9 +426,10 @@ def _requeueing():
     return RequeuedGroup()
 
 
-def _run_slurm(groups, runs, root, workers, slurm: SlurmOptions, monitor, pins, loggers, stop_request) -> int:
+def _run_slurm(groups, runs, root, workers, slurm: SlurmOptions, tally, pins, loggers, stop_request) -> int:
     import submitit
 
+    monitor = tally.monitor
     executor = submitit.AutoExecutor(folder=root / SLURM_LOGS, cluster=slurm.cluster)
     executor.update_parameters(name=f"priorzoo-{root.name}", timeout_min=slurm.time, cpus_per_task=slurm.cpus_per_task,
                                gpus_per_node=slurm.gpus_per_task, tasks_per_node=1, nodes=1,
@@ -434,7 +441,6 @@ def _run_slurm(groups, runs, root, workers, slurm: SlurmOptions, monitor, pins, 
     monitor.log(f"submitted job array {jobs[0].job_id.split('_')[0]} ({len(jobs)} task(s)); logs in "
                 f"{root / SLURM_LOGS}")  # fmt: skip
     pending = dict(zip(jobs, groups))
-    tally = _Tally(sum(map(len, groups)), runs, root, monitor)
     while pending:
         if stop_request.asked:  # array tasks run under SLURM, in no process group of ours: the stop file tells them
             _stop_workers(root, monitor)

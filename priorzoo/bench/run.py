@@ -27,7 +27,7 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
               scale: str | None = None, workers: int = 2, executor: str = "local", address: str | None = None,
               dry_run: bool = False, loggers: tuple[str, ...] = (), video_every: int | None = None,
               live: bool = False, group: int | None = None, reuse: tuple[Path, ...] = (),
-              device: str = AUTO, slurm: SlurmOptions | None = None,
+              device: str = AUTO, slurm: SlurmOptions | None = None, drop_replay: bool = False,
               log: Callable[[str], None] = print) -> Path | None:  # fmt: skip
     """Run (or resume) a suite into `out`; returns its results.csv (None for a dry run). Raises
     UsageError when runs failed, after everything else is written. `loggers`: tensorboard, wandb
@@ -37,7 +37,8 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
     configuration are copied instead of trained again (`priorzoo.bench.store.reuse_finished`);
     `device`: where the runs train (auto: every GPU torch sees, one per worker in turn, else the
     CPU; priorzoo.bench.executors.worker_devices); `slurm`: how `executor="slurm"` submits its job
-    array (priorzoo.bench.executors.SlurmOptions)."""
+    array (priorzoo.bench.executors.SlurmOptions); `drop_replay`: delete each run's replay/ once it
+    has finished, so that a long campaign does not fill the disk (priorzoo.bench.executors.execute)."""
     import torch
 
     if executor not in EXECUTORS:  # before --out is created
@@ -65,7 +66,7 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
     with DirLock(out, "bench"):
         reuse_finished(runs, out, list(reuse), log)
         failed = execute(runs, out, workers, executor, address, log=log, loggers=loggers, live=live, group=group,
-                         device=device, slurm=slurm)  # fmt: skip
+                         device=device, slurm=slurm, drop_replay=drop_replay)  # fmt: skip
         results = write_results(out, runs)
         log(f"results: {results}")
         for task in sorted({r.task for r in runs}):  # the suite's lines and every policy prior used

@@ -26,7 +26,7 @@ from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
 from priorzoo.locks import LOCK_FILE
 from priorzoo.priors.set import checkpoint_weights
-from priorzoo.rundir import CHECKPOINT, CONFIG, EVAL_CSV, TRAIN_CSV
+from priorzoo.rundir import CHECKPOINT, CONFIG, EVAL_CSV, REPLAY, TRAIN_CSV
 
 RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "return", "wall_time",
                   "obs", "method", "policy", "value", "success", "run_id", "sources"]  # fmt: skip
@@ -88,7 +88,7 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
     the copy reads as if trained here, so a configuration two suites share is computed once.
     Frames are not part of a configuration, so one may be found at several lengths (fig2's 100k
     and 300k DrQ-v2): any that reaches this bench's frames serves. A run found only shorter,
-    finished and with its checkpoint, is copied whole (replay and checkpoint too) for this bench
+    finished with its checkpoint and replay/ (kept: no --drop-replay), is copied whole for this bench
     to continue from where it stopped: the same run as one trained to these frames in one go
     (tests/test_bench.py), its first frames computed once."""
     found: dict[tuple[str, int, str], list[Path]] = {}
@@ -108,6 +108,11 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
         # finished at fewer frames (its config's), with the checkpoint it stopped at
         shorter = [s for s, frame in reached.items() if s not in long_enough and (s / CHECKPOINT).exists()
                    and (frames := configured_frames(s)) is not None and frame >= frames]  # fmt: skip
+        if dropped := [s for s in shorter if not (s / REPLAY).is_dir()]:  # --drop-replay: nothing to continue
+            shorter = [s for s in shorter if s not in dropped]
+            if not long_enough and not shorter:
+                log(f"{run.label}: finished at {reached[dropped[0]]:,} frames in {dropped[0]}, not continued: "
+                    "its replay/ was dropped (--drop-replay); it trains from the start")  # fmt: skip
         weights = checkpoint_weights(run.config.priors)  # the same spec may load other weights than then
         changes = {s: reuse_change(s, weights) for s in long_enough or shorter}
         source = next((s for s, change in changes.items() if change is None), None)
