@@ -99,7 +99,8 @@ def calibration(agent: Agent, run_dir: Path) -> tuple[float, float]:
     """The 1st and 99th percentiles of the agent's values over its last replay episodes."""
     files = sorted((Path(run_dir) / REPLAY).glob("*[0-9].npz"))[-CALIBRATION_EPISODES:]
     if not files:
-        raise UsageError(f"oracle value needs the replay episodes of '{run_dir}' (replay/ is empty)")
+        raise UsageError(f"oracle value needs the replay episodes of '{run_dir}' (replay/ is empty or gone: a "
+                         "bench run with --drop-replay deletes it once the run has finished)")  # fmt: skip
     q = min_q(agent, np.concatenate([np.load(f)["state"] for f in files]))
     low, high = np.percentile(q, [1, 99])
     return float(low), float(max(high, low + 1e-6))

@@ -222,6 +222,9 @@ def test_oracle_value_wrong_task_or_dir(tiny_run, tmp_path):
     shutil.copy(run / "config.json", finished)
     with pytest.raises(UsageError, match=r"not a run directory .*\(no checkpoint.pt\)$"):
         build_prior(f"value=oracle@{finished}", get_task("drawer-close"), 0)
+    shutil.copy(run / "checkpoint.pt", finished)  # a bench's run after --drop-replay: nothing to calibrate on
+    with pytest.raises(UsageError, match="needs the replay episodes of .*--drop-replay"):
+        build_prior(f"value=oracle@{finished}", get_task("drawer-close"), 0)
 
 
 def test_exported_oracle_is_the_run_s_oracle(task, tiny_run, tmp_path):
