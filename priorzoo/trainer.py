@@ -273,7 +273,8 @@ class Trainer:
                     print(f"note: rendering {self.cfg.image_size}x{self.cfg.image_size} frames for "
                           f"{', '.join(readers)} (the agent itself sees the state)", file=sys.stderr)
                 self.resume()
-                for m in self.members:
+                for m in self.members:  # only once it resumes: a run that cannot keeps its config.json
+                    atomic_write(m.out / CONFIG, m.cfg.dumps())
                     m.tracker = stack.enter_context(Tracker.open(m.tracking, m.out, m.cfg.to_dict(), m.c))
                 return self._train()
         finally:  # free the GL contexts now: at interpreter exit their teardown prints EGL errors
@@ -330,7 +331,6 @@ class Trainer:
             if diff:
                 raise UsageError(f"'{m.out}' holds a run with another config ({'; '.join(diff[:3])}); "
                                  "use a new --out or the same settings")
-        atomic_write(cfg_path, m.cfg.dumps())
 
     def checkpoint(self) -> None:
         for i, m in enumerate(self.members):

@@ -425,7 +425,7 @@ def test_drop_replay_deletes_a_finished_runs_replay_and_then_nothing_continues_i
     """--drop-replay: once a run has finished its replay/ is gone, its results are those of a bench
     that keeps it, and its checkpoint stays. Asked for more frames, the run cannot continue from
     that checkpoint: --reuse trains it from the start instead of copying it to continue, and in its
-    own bench the run fails with one line saying why."""
+    own bench the run fails with one line saying why, its directory as it was."""
     only, more = ("--variants", "DrQ-v2 (dense)"), ("--frames", str(FRAMES + EVAL_EVERY))
     dropped = tmp_path / "dropped"
     res = run_cli(*bench_args(suites["tiny"], dropped, *only, "--drop-replay"), timeout=300)
@@ -444,6 +444,7 @@ def test_drop_replay_deletes_a_finished_runs_replay_and_then_nothing_continues_i
     res = run_cli(*bench_args(suites["tiny"], dropped, *only, *more), timeout=300)
     assert res.returncode == 2 and "replay/ is gone" in res.stdout and "train it again" in res.stdout, \
         res.stdout + res.stderr[-2000:]  # fmt: skip
+    assert json.loads((directory / "config.json").read_text())["frames"] == FRAMES  # still reads as finished
 
 
 def test_a_run_trained_with_other_checkpoint_weights_is_neither_resumed_nor_reused(tmp_path):
