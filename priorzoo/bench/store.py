@@ -105,14 +105,13 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
         reached = {s: last_eval_frame(s) for s in found.get((run.task, run.seed, run.run_id), [])
                    if s.resolve() != target.resolve()}  # fmt: skip
         long_enough = [s for s, frame in reached.items() if frame >= run.config.frames]
-        # finished at fewer frames (its config's), with the checkpoint it stopped at
-        shorter = [s for s, frame in reached.items() if s not in long_enough and (s / CHECKPOINT).exists()
+        # finished at fewer frames (its config's), with the checkpoint it stopped at and its replay
+        stopped = [s for s, frame in reached.items() if s not in long_enough and (s / CHECKPOINT).exists()
                    and (frames := configured_frames(s)) is not None and frame >= frames]  # fmt: skip
-        if dropped := [s for s in shorter if not (s / REPLAY).is_dir()]:  # --drop-replay: nothing to continue
-            shorter = [s for s in shorter if s not in dropped]
-            if not long_enough and not shorter:
-                log(f"{run.label}: finished at {reached[dropped[0]]:,} frames in {dropped[0]}, not continued: "
-                    "its replay/ was dropped (--drop-replay); it trains from the start")  # fmt: skip
+        shorter = [s for s in stopped if (s / REPLAY).is_dir()]  # --drop-replay leaves nothing to continue
+        if stopped and not shorter and not long_enough:
+            log(f"{run.label}: finished at {reached[stopped[0]]:,} frames in {stopped[0]}, not continued: "
+                "its replay/ was dropped (--drop-replay); it trains from the start")  # fmt: skip
         weights = checkpoint_weights(run.config.priors)  # the same spec may load other weights than then
         changes = {s: reuse_change(s, weights) for s in long_enough or shorter}
         source = next((s for s, change in changes.items() if change is None), None)
