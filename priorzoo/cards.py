@@ -26,7 +26,7 @@ from priorzoo.checkpoint import (
     validate_config,
 )
 from priorzoo.errors import UsageError
-from priorzoo.files import atomic_write
+from priorzoo.files import atomic_write, save_tensors
 
 CARDS_DIR = Path("model_cards")  # where a checkout keeps a copy of each shipped card, <name>.md
 DEFAULT_LICENSE = "mit"
@@ -205,8 +205,6 @@ def save_prior_checkpoint(folder: str | os.PathLike, module: nn.Module, config: 
     Other files already in the folder are left alone: they are not part of the checkpoint, never
     loaded and never uploaded.
     """
-    from safetensors.torch import save_file
-
     config = validate_config({"format": FORMAT, "format_version": FORMAT_VERSION, **config})
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -215,7 +213,7 @@ def save_prior_checkpoint(folder: str | os.PathLike, module: nn.Module, config: 
         raise UsageError("the module has no parameters or buffers to save")
     # one metadata key only: safetensors writes metadata in hash-map order, so several keys would
     # make the bytes (and the published sha256) differ between two saves of the same weights
-    atomic_write(folder / WEIGHTS_NAME, lambda p: save_file(tensors, str(p), metadata={"format": "pt"}))
+    save_tensors(folder / WEIGHTS_NAME, tensors, metadata={"format": "pt"})
     atomic_write(folder / CONFIG_NAME, config_text(config))
     atomic_write(folder / CARD_NAME, render_card(config) if card is None else card)
     return folder

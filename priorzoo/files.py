@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import errno
+import io
 import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -37,6 +38,22 @@ def atomic_write(path: Path, data: str | bytes | Callable[[Path], None]) -> Path
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+def save_torch(path: Path, obj: object) -> Path:
+    """torch.save `obj` to `path` with atomic_write, serialised in memory first: torch's writer
+    reports a full disk (to a path or a file) as a RuntimeError ("unexpected pos"), not ENOSPC."""
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    return atomic_write(path, buffer.getvalue())
+
+
+def save_tensors(path: Path, tensors: Mapping[str, torch.Tensor], metadata: dict[str, str] | None = None) -> Path:
+    """Write `tensors` as safetensors with atomic_write (safetensors' own file writer reports a
+    full disk as a SafetensorError, not ENOSPC)."""
+    from safetensors.torch import save
+
+    return atomic_write(path, save(dict(tensors), metadata))
 
 
 def write_csv(path: Path, fields: list[str], rows: list[dict]) -> Path:

@@ -36,7 +36,7 @@ from priorzoo.checks import writable_dir
 from priorzoo.config import TrainConfig
 from priorzoo.envs import ACTION_DIM
 from priorzoo.errors import UsageError
-from priorzoo.files import atomic_write, torch_file_format
+from priorzoo.files import atomic_write, save_tensors, torch_file_format
 from priorzoo.methods import get_method
 from priorzoo.priors.base import Obs, ValuePrior
 from priorzoo.priors.registry import Param, register_prior
@@ -130,8 +130,6 @@ def rescaled(q: np.ndarray, low: float, high: float, scale: float) -> np.ndarray
 def export_oracle(source: Path, out: Path, span: float | None = None) -> Path:
     """Write the compact oracle of a state run directory, or of an exported oracle, into `out`
     (see the module docstring); with `span`, calibrated to rise by it along expert episodes."""
-    from safetensors.torch import save_file
-
     cfg, agent, low, high = load_oracle(source)
     meta = {"task": cfg.task, "low": low, "high": high, "calibration_episodes": CALIBRATION_EPISODES,
             "source": str(source)}  # fmt: skip
@@ -139,8 +137,8 @@ def export_oracle(source: Path, out: Path, span: float | None = None) -> Path:
         meta.update(span_calibration(agent, cfg.task, low, high, span))
     state = agent.state_dict()
     out = writable_dir(out, "oracle folder")
-    save_file({f"{part}.{k}": v.contiguous() for part in ORACLE_PARTS for k, v in state[part].items()},
-              str(out / ORACLE_WEIGHTS))  # fmt: skip
+    weights = {f"{part}.{k}": v.contiguous() for part in ORACLE_PARTS for k, v in state[part].items()}
+    save_tensors(out / ORACLE_WEIGHTS, weights)
     atomic_write(out / CONFIG, cfg.dumps())
     return atomic_write(out / ORACLE_META, json.dumps(meta, indent=2))
 

@@ -28,7 +28,7 @@ from priorzoo.checks import writable_dir
 from priorzoo.config import TrainConfig, check_device
 from priorzoo.envs import ACTION_DIM, STATE_DIM, MetaWorldEnv, Step
 from priorzoo.errors import UsageError
-from priorzoo.files import atomic_write, write_csv
+from priorzoo.files import atomic_write, save_torch, write_csv
 from priorzoo.interrupts import StopRequest
 from priorzoo.locks import DirLock
 from priorzoo.methods import get_method
@@ -344,7 +344,7 @@ class Trainer:
                 "device": self.agent.device.type,  # what torch_rng is the state of
                 "counters": m.c.__dict__,
             }
-            atomic_write(m.out / CHECKPOINT, lambda tmp, state=state: torch.save(state, tmp))
+            save_torch(m.out / CHECKPOINT, state)
             m.ckpt_frame = m.c.frame
             write_csv(m.out / EVAL_CSV, EVAL_FIELDS, m.c.eval_rows)
             write_csv(m.out / TRAIN_CSV, TRAIN_FIELDS, m.c.train_rows)

@@ -447,6 +447,35 @@ def test_drop_replay_deletes_a_finished_runs_replay_and_then_nothing_continues_i
     assert json.loads((directory / "config.json").read_text())["frames"] == FRAMES  # still reads as finished
 
 
+def test_a_full_disk_stops_the_bench_in_one_line_and_a_rerun_with_space_resumes(reference, suites, tmp_path):
+    """A bench whose disk fills (a 96 KiB tmpfs: the first run's checkpoint does not fit) stops
+    there: one line saying so, exit code 1, the next group not started (it would only fail the same
+    way). With space again, the same command trains both runs to the uninterrupted bench's results."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=96k", "tmpfs", str(disk)], capture_output=True).returncode:
+        pytest.skip("mounting a small tmpfs needs root")
+    try:
+        out = disk / "bench"
+        args = ["bench", str(suites["tiny2"]), "--out", str(out), "--workers", "1", "--scale", "cpu"]
+        res = run_cli(*args, timeout=300)
+        assert res.returncode == 1, res.stdout + res.stderr[-2000:]
+        (line,) = res.stderr.strip().splitlines()
+        assert line.startswith(f"error: no space left on the device writing '{out}"), line
+        assert "[1/2] tiny/drawer-close/FAC/seed1: FAILED (OSError: [Errno 28]" in res.stdout, res.stdout
+        assert "[2/2]" not in res.stdout, res.stdout
+        (second,) = expand(load_suite(str(suites["tiny2"])), "cpu", variants=("no policy prior",))
+        assert not second.directory(out).exists()
+        subprocess.run(["mount", "-o", "remount,size=64m", str(disk)], check=True)
+        res = run_cli(*args, timeout=300)
+        assert res.returncode == 0, res.stdout + res.stderr[-2000:]
+        kept = comparable(read_results(reference / "results.csv"))
+        pd.testing.assert_frame_equal(comparable(read_results(out / "results.csv")),
+                                      kept[kept.variant != "DrQ-v2 (dense)"].reset_index(drop=True))  # fmt: skip
+    finally:
+        subprocess.run(["umount", str(disk)], check=True)
+
+
 def test_a_run_trained_with_other_checkpoint_weights_is_neither_resumed_nor_reused(tmp_path):
     """A checkpoint retrained in place behind a spec leaves the run's configuration (and run_id)
     unchanged: run.json records its weights, a bench refuses to continue the run with others (and

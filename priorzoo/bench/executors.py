@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import json
 import multiprocessing as mp
 import os
@@ -295,26 +296,51 @@ def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "loca
     for text, sha in pins.items():
         log(f"{text} -> commit {sha} (the runs this bench starts load it; a resumed run keeps its own)")
     with BenchMonitor(todo, root, live, log) as monitor, StopRequest() as stop_request:
-        tally = _Tally(len(todo), runs, root, monitor, drop_replay)
+        tally = _Tally(len(todo), runs, root, monitor, drop_replay, stop_request)
         if executor == "slurm":
-            return _run_slurm(groups, runs, root, workers, slurm, tally, pins, tuple(loggers), stop_request)
-        if executor == "ray":
-            return _run_ray(groups, runs, root, workers, address, tally, pins, tuple(loggers), stop_request, chosen)
-        return _run_local(groups, runs, root, workers, tally, pins, tuple(loggers), stop_request, devices)
+            failed = _run_slurm(groups, runs, root, workers, slurm, tally, pins, tuple(loggers))
+        elif executor == "ray":
+            failed = _run_ray(groups, runs, root, workers, address, tally, pins, tuple(loggers), chosen)
+        else:
+            failed = _run_local(groups, runs, root, workers, tally, pins, tuple(loggers), devices)
+    if tally.full_disk is not None:  # the last group found it: the CLI's one line says what to do
+        raise tally.full_disk
+    return failed
 
 
-def _stop_workers(root: Path, monitor: BenchMonitor) -> None:
-    monitor.log("interrupted: workers checkpoint their current episode; re-run the same command to resume")
+def _stop_workers(root: Path, tally: _Tally) -> None:
+    if tally.full_disk is not None:
+        tally.monitor.log("no space left on the device: the other workers stop at their current episode")
+    else:
+        tally.monitor.log("stopping: workers checkpoint their current episode; re-run the same command to resume")
     (root / STOP_FILE).touch()
 
 
 class _Tally:
     """Counts finished runs and reports each group's result through the monitor; `drop_replay`:
-    deletes a finished run's replay/ (most of its disk: ~0.5 GB a 100k-frame state run)."""
+    deletes a finished run's replay/ (most of its disk: ~0.5 GB a 100k-frame state run).
+    `stop_asked` tells the executors to stop every worker at its next checkpoint: on Ctrl-C or
+    SIGTERM, and once a run has found the disk full (each later group would only fail the same
+    way); `stop_error` is what they then raise."""
 
-    def __init__(self, todo: int, runs: list[RunSpec], root: Path, monitor: BenchMonitor, drop_replay: bool) -> None:
+    def __init__(self, todo: int, runs: list[RunSpec], root: Path, monitor: BenchMonitor, drop_replay: bool,
+                 request: StopRequest) -> None:  # fmt: skip
         self.todo, self.runs, self.root, self.monitor, self.drop_replay = todo, runs, root, monitor, drop_replay
+        self.request, self.full_disk = request, None
         self.done, self.failed, self.start = 0, 0, time.time()
+
+    def stop_asked(self) -> bool:
+        return self.request.asked or self.full_disk is not None
+
+    def stop_error(self) -> BaseException:
+        return self.full_disk or KeyboardInterrupt()
+
+    def note(self, e: BaseException) -> None:
+        """Remember a full disk (a Ray task's error wraps the worker's as `cause`; SLURM's keep
+        only its text, so there each group fails on its own)."""
+        cause = getattr(e, "cause", e)
+        if self.full_disk is None and getattr(cause, "errno", None) == errno.ENOSPC:
+            self.full_disk = cause
 
     def group_done(self, group: list[RunSpec], result: Callable[[], list[str] | None]) -> None:
         try:
@@ -324,9 +350,9 @@ class _Tally:
         except UsageError as e:  # e.g. another trainer holds a run's directory
             lines, ok = [f"{r.label}: FAILED ({e})" for r in group], False
         except Exception as e:  # a run's bug must not cost the others their results
+            self.note(e)
             first = str(e).splitlines()[0] if str(e) else ""
             lines, ok = [f"{r.label}: FAILED ({type(e).__name__}: {first})" for r in group], False
-        write_results(self.root, self.runs)
         for run, line in zip(group, lines):
             if ok and self.drop_replay and is_finished(run, directory := run.directory(self.root)):
                 shutil.rmtree(directory / REPLAY, ignore_errors=True)
@@ -334,9 +360,14 @@ class _Tally:
             self.failed += not ok
             self.monitor.finished(run, ok)
             self.monitor.log(f"[{self.done}/{self.todo}] {line}  ({time.time() - self.start:.0f}s)")
+        try:
+            write_results(self.root, self.runs)
+        except OSError as e:
+            self.note(e)
+            raise
 
 
-def _run_local(groups, runs, root, workers, tally, pins, loggers, stop_request, devices: list[str]) -> int:
+def _run_local(groups, runs, root, workers, tally, pins, loggers, devices: list[str]) -> int:
     """One process per worker, each on its own device for life (MuJoCo makes its EGL display
     once per process), handed its next group when it is done with one."""
     monitor = tally.monitor
@@ -346,7 +377,7 @@ def _run_local(groups, runs, root, workers, tally, pins, loggers, stop_request, 
         pools = [stack.enter_context(ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"))) for _ in devices]
 
         def give(worker: int) -> None:
-            if queue:
+            if queue and not tally.stop_asked():
                 g = queue.pop(0)
                 fut = pools[worker].submit(run_group, g, root, threads, pins, loggers=loggers, device=devices[worker])
                 pending[fut] = (g, worker)
@@ -355,16 +386,16 @@ def _run_local(groups, runs, root, workers, tally, pins, loggers, stop_request, 
             give(worker)
         try:
             while pending:
-                if stop_request.asked:
-                    raise KeyboardInterrupt
+                if tally.stop_asked():
+                    raise tally.stop_error()
                 finished, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
                 monitor.poll()
                 for fut in finished:  # a worker that got Ctrl-C too raises KeyboardInterrupt here
                     g, worker = pending.pop(fut)
                     tally.group_done(g, fut.result)
                     give(worker)
-        except KeyboardInterrupt:
-            _stop_workers(root, monitor)
+        except (KeyboardInterrupt, OSError):  # OSError: e.g. a full disk writing results.csv
+            _stop_workers(root, tally)
             for pool in pools:
                 pool.shutdown(wait=True, cancel_futures=True)
             write_results(root, runs)
@@ -382,7 +413,7 @@ def ray_runtime_env() -> dict:
                          "PYTHONPATH": f"{checkout}{os.pathsep}${{PYTHONPATH}}"}}  # fmt: skip
 
 
-def _run_ray(groups, runs, root, workers, address, tally, pins, loggers, stop_request, device: torch.device) -> int:
+def _run_ray(groups, runs, root, workers, address, tally, pins, loggers, device: torch.device) -> int:
     try:
         import ray
     except ImportError:
@@ -398,11 +429,11 @@ def _run_ray(groups, runs, root, workers, address, tally, pins, loggers, stop_re
     pending = {remote.remote(g, root, threads, pins, os.getcwd(), loggers, device.type): g for g in groups}
     monitor = tally.monitor
     while pending:
-        if stop_request.asked:  # Ray's workers are not in our process group: only the stop file tells them
-            _stop_workers(root, monitor)
+        if tally.stop_asked():  # Ray's workers are not in our process group: only the stop file tells them
+            _stop_workers(root, tally)
             ray.wait(list(pending), num_returns=len(pending))  # each checkpoints, or returns unstarted
             write_results(root, runs)
-            raise KeyboardInterrupt
+            raise tally.stop_error()
         ready, _ = ray.wait(list(pending), num_returns=1, timeout=POLL_S)
         monitor.poll()
         if ready:
@@ -426,7 +457,7 @@ def _requeueing():
     return RequeuedGroup()
 
 
-def _run_slurm(groups, runs, root, workers, slurm: SlurmOptions, tally, pins, loggers, stop_request) -> int:
+def _run_slurm(groups, runs, root, workers, slurm: SlurmOptions, tally, pins, loggers) -> int:
     import submitit
 
     monitor = tally.monitor
@@ -442,15 +473,15 @@ def _run_slurm(groups, runs, root, workers, slurm: SlurmOptions, tally, pins, lo
                 f"{root / SLURM_LOGS}")  # fmt: skip
     pending = dict(zip(jobs, groups))
     while pending:
-        if stop_request.asked:  # array tasks run under SLURM, in no process group of ours: the stop file tells them
-            _stop_workers(root, monitor)
+        if tally.stop_asked():  # array tasks run under SLURM, in no process group of ours: the stop file tells them
+            _stop_workers(root, tally)
             for job in pending:
                 if job.state == "PENDING":  # not started: it would only find the stop file
                     job.cancel(check=False)
             for job in pending:
                 job.wait()
             write_results(root, runs)
-            raise KeyboardInterrupt
+            raise tally.stop_error()
         for job in [j for j in pending if j.done()]:
             tally.group_done(pending.pop(job), job.result)
         monitor.poll()

@@ -33,7 +33,7 @@ from torch import nn
 from priorzoo.config import check_device
 from priorzoo.distill.settings import FitSettings
 from priorzoo.errors import UsageError
-from priorzoo.files import atomic_write
+from priorzoo.files import save_torch
 
 STATE_FILE = "train_state.pt"
 
@@ -135,7 +135,7 @@ def fit(
         state = {"identity": identity, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
                  "schedule": schedule.state_dict(), "steps": result.steps, "epoch_losses": result.epoch_losses,
                  "wall_s": result.wall_s, "current": result.current}  # fmt: skip
-        atomic_write(state_file, lambda tmp: torch.save(state, tmp))
+        save_torch(state_file, state)
 
     model.train()
     start = last_save = last_print = time.perf_counter()
