@@ -55,6 +55,7 @@ def test_better_is_judged_by_its_probability_of_improvement_ci(tmp_path):
         ["reproduced", "not reproduced", "inconclusive", "not run yet"]  # fmt: skip
     measured = claims_table(tmp_path, (claim(Better("mixed", "other", "final")),)).measured[0]
     assert measured.startswith("P(mixed > other) = 0.67 [") and "2 task(s), 6 vs 6 runs" in measured, measured
+    assert "zero-width" not in measured  # said only where the CI has no width
     # restricted to some tasks
     only_a = claims_table(tmp_path, (claim(Better("strong", "weak", tasks=("a",))),)).measured[0]
     assert "1 task(s), 3 vs 3 runs" in only_a and only_a.endswith("; a 1.00"), only_a
@@ -137,7 +138,9 @@ def test_better_on_named_tasks_needs_each_of_them(tmp_path):
     table = claims_table(tmp_path, (claim("hard", "easy"), claim("easy")))
     # the mean, 0.75 [0.75, 0.75], lies above 0.5, but the claim is about both tasks
     assert list(table.verdict) == ["partly", "reproduced"]
-    assert table.measured[0] == "P(x > y) = 0.75 [0.75, 0.75] on final (2 task(s), 6 vs 6 runs); easy 1.00, hard 0.50"
+    assert table.measured[0] == ("P(x > y) = 0.75 [0.75, 0.75] on final (2 task(s), 6 vs 6 runs); zero-width CI: on "
+                                 "each task every pair of runs compares alike, and runs are resampled within a task; "
+                                 "easy 1.00, hard 0.50")  # fmt: skip
 
 
 def test_solves_counts_tasks_held_at_100_percent(tmp_path):

@@ -9,7 +9,8 @@ it is as reproduced as its weakest check. Two kinds of check, both fixed before 
   of improvement P(x > y) over the tasks (per task, over all pairs of seeds; ties count half)
   with a stratified-bootstrap 95% CI. Reproduced when the CI lies above 0.5, not reproduced
   (refuted) when it lies below, **inconclusive** otherwise: a point estimate alone gives no
-  verdict. `score`: "auc", the run's mean success over its evaluations (sample efficiency), or
+  verdict (a CI of zero width, where on each task every pair of runs compares alike, is named as
+  such in the table). `score`: "auc", the run's mean success over its evaluations (sample efficiency), or
   "final", its last evaluation's. `tasks` names the tasks a claim is about: each one's P is
   shown, and the check is reproduced only if each is above 0.5 (a tie on one named task caps it
   at partly, whatever the mean). `matched_values`: x and y differ in their value prior, and the
@@ -85,6 +86,8 @@ class Better:
         runs = f"{len(common)} task(s), {sum(len(x[t]) for t in common)} vs {sum(len(y[t]) for t in common)} runs"
         verdict = "reproduced" if low > 0.5 else "not reproduced" if high < 0.5 else "inconclusive"
         measured = f"P({self.x} > {self.y}) = {p:.2f} [{low:.2f}, {high:.2f}] on {self.score} ({runs})"
+        if f"{low:.2f}" == f"{high:.2f}":  # a reader would otherwise suspect a bug
+            measured += "; zero-width CI: on each task every pair of runs compares alike, and runs are resampled within a task"
         if self.tasks is not None:  # a claim about named tasks holds on each: a tie cannot hide in the mean
             per_task = {t: probability_of_improvement({t: x[t]}, {t: y[t]}) for t in sorted(common)}
             measured += "; " + ", ".join(f"{t} {q:.2f}" for t, q in per_task.items())
