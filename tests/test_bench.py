@@ -4,6 +4,7 @@ Ray executor and `priorzoo figures`. The benches run a tiny suite (1 task x 3 va
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import os
@@ -21,7 +22,7 @@ import pandas as pd
 import pytest
 from conftest import ROOT, assert_cli_usage_error, one_line_error, popen_cli, run_cli, subprocess_env
 
-from priorzoo.bench.executors import execute, ray_runtime_env, run_tracking
+from priorzoo.bench.executors import execute, full_disk_error, ray_runtime_env, run_tracking
 from priorzoo.bench.monitor import BenchMonitor
 from priorzoo.bench.store import (
     RESULT_COLUMNS,
@@ -1141,6 +1142,25 @@ def test_slurm_job_array_requeues_a_preempted_task_and_resumes_a_killed_one(suit
     pd.testing.assert_frame_equal(comparable(first), comparable(ref[ref.variant.isin(table.variant)]))
     merged = kept.merge(table, on=["run_id", "frame"], suffixes=("", "_now"))  # resumed, not trained again
     assert len(merged) == len(kept) and (merged.wall_time == merged.wall_time_now).all()
+
+
+def test_a_slurm_task_that_found_the_disk_full_is_read_as_a_full_disk(tmp_path):
+    """A SLURM array task's error keeps only the text of the worker's traceback (submitit's
+    FailedJobError): read from it, a full disk stops the bench as on the other executors, naming
+    the file; any other error stays that task's failure alone."""
+    submitit = pytest.importorskip("submitit")
+
+    def fail_writing(code: int) -> None:  # defined here: the task unpickles it by value, not from this module
+        raise OSError(code, os.strerror(code), "/results/bench/runs/seed1/eval.csv")
+
+    executor = submitit.AutoExecutor(folder=tmp_path / "slurm", cluster="local")
+    jobs = [executor.submit(fail_writing, code) for code in (errno.ENOSPC, errno.EACCES)]
+    errors = [job.exception() for job in jobs]
+    assert all(isinstance(e, submitit.core.utils.FailedJobError) for e in errors), errors
+    full, other = (full_disk_error(e) for e in errors)
+    assert isinstance(full, OSError) and full.errno == errno.ENOSPC, errors[0]
+    assert full.filename == "/results/bench/runs/seed1/eval.csv"
+    assert other is None and full_disk_error(RuntimeError(str(errors[0]))) is None  # only submitit's text is read
 
 
 def test_slurm_mistakes_are_one_line(suites, tmp_path):

@@ -9,6 +9,7 @@ import errno
 import json
 import multiprocessing as mp
 import os
+import re
 import shutil
 import time
 from collections.abc import Callable, Mapping
@@ -316,6 +317,20 @@ def _stop_workers(root: Path, tally: _Tally) -> None:
     (root / STOP_FILE).touch()
 
 
+# the worker's last traceback line, as a SLURM array task's error (submitit's FailedJobError) keeps it
+_FULL_DISK_TEXT = re.compile(rf"^\w*Error: \[Errno {errno.ENOSPC}\] [^\n]*?(?:: '(?P<file>[^'\n]*)')?$", re.M)
+
+
+def full_disk_error(e: BaseException) -> OSError | None:
+    """The full disk `e` reports, as an OSError naming the file it could not write (None: it is
+    another error). A SLURM array task's error holds only the text of the worker's traceback."""
+    if isinstance(e, OSError):
+        return e if e.errno == errno.ENOSPC else None
+    if type(e).__module__.startswith("submitit") and (found := _FULL_DISK_TEXT.search(str(e))):
+        return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), found["file"])
+    return None
+
+
 class _Tally:
     """Counts finished runs and reports each group's result through the monitor; `drop_replay`:
     deletes a finished run's replay/ (most of its disk: ~0.5 GB a 100k-frame state run).
@@ -335,12 +350,13 @@ class _Tally:
     def stop_error(self) -> BaseException:
         return self.full_disk or KeyboardInterrupt()
 
-    def note(self, e: BaseException) -> None:
-        """Remember a full disk (a Ray task's error wraps the worker's as `cause`; SLURM's keep
-        only its text, so there each group fails on its own)."""
-        cause = getattr(e, "cause", e)
-        if self.full_disk is None and getattr(cause, "errno", None) == errno.ENOSPC:
-            self.full_disk = cause
+    def note(self, e: BaseException) -> BaseException:
+        """Remember a full disk (a Ray task's error wraps the worker's as `cause`); returns the error
+        to report: a SLURM task's full disk as the OSError it was, not submitit's wrapper."""
+        full = full_disk_error(getattr(e, "cause", e))
+        if self.full_disk is None:
+            self.full_disk = full
+        return full or e
 
     def group_done(self, group: list[RunSpec], result: Callable[[], list[str] | None]) -> None:
         try:
@@ -350,9 +366,9 @@ class _Tally:
         except UsageError as e:  # e.g. another trainer holds a run's directory
             lines, ok = [f"{r.label}: FAILED ({e})" for r in group], False
         except Exception as e:  # a run's bug must not cost the others their results
-            self.note(e)
-            first = str(e).splitlines()[0] if str(e) else ""
-            lines, ok = [f"{r.label}: FAILED ({type(e).__name__}: {first})" for r in group], False
+            shown = self.note(e)
+            first = str(shown).splitlines()[0] if str(shown) else ""
+            lines, ok = [f"{r.label}: FAILED ({type(shown).__name__}: {first})" for r in group], False
         for run, line in zip(group, lines):
             if ok and self.drop_replay and is_finished(run, directory := run.directory(self.root)):
                 shutil.rmtree(directory / REPLAY, ignore_errors=True)
