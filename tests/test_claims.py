@@ -196,6 +196,25 @@ def test_a_figure_with_tasks_still_to_run_is_in_progress(tmp_path):
     assert verdicts(tmp_path, Claim("c", "fig6", (Better("x", "y", tasks=("drawer-open",)),), "")) == ["inconclusive"]
 
 
+def test_a_task_with_seeds_still_to_run_is_in_progress(tmp_path):
+    """fig6's suite runs 3 seeds of each variant: a task solved on 1 seed may be unsolved by the
+    other two, so it cannot make a `Solves` met, and a comparison with a task short of seeds is
+    not settled. Tasks with all 3 seeds solved settle a `Solves` before the other tasks run."""
+    x, y = "classifier error rates (learned value)", "no success prior (learned value)"
+    runs = {}
+    for task, seeds in (("drawer-open", 3), ("drawer-close", 3), ("door-open", 1)):
+        for seed in range(1, seeds + 1):
+            runs[(task, x, seed)] = [0.0, 1.0, 1.0]
+            runs[(task, y, seed)] = [0.0, 0.0, 0.0]
+    write_figure(tmp_path / "fig6", runs)
+    claims = (Claim("c", "fig6", (Solves(x, 3),), ""), Claim("c", "fig6", (Solves(x, 2),), ""),
+              Claim("c", "fig6", (Better(x, y, tasks=("drawer-open", "door-open")),), ""),
+              Claim("c", "fig6", (Better(x, y, tasks=("drawer-open", "drawer-close")),), ""))  # fmt: skip
+    table = claims_table(tmp_path, claims)
+    assert list(table.verdict) == ["in progress", "reproduced", "in progress", "reproduced"], list(table.measured)
+    assert table.measured[0].startswith(f"{x} solves 3 of 3 task(s)") and "(1-3 seed(s)" in table.measured[0]
+
+
 def test_a_claim_with_some_checks_run_is_in_progress(tmp_path):
     """Of a claim's two comparisons only one has finished runs of both sides: started, not settled."""
     runs = {("drawer-open", v, seed): [0.0, 1.0, 1.0] for v in ("x", "y") for seed in (1, 2)}

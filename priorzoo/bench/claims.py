@@ -30,14 +30,16 @@ A check whose variants have no finished run in the figure's directory is "not ru
 its claim when no check of it has run; a claim with some checks measured and others not yet is
 "in progress". Only runs that reached their frames count (a run in progress would pull its seed mean
 down), so the table can be rendered at any point of a long reproduction; a check measured on
-fewer tasks than its figure's suite holds is "in progress" (its numbers so far are shown), unless
-nothing the other tasks could add would change it (a `Solves` already met).
+fewer tasks than its figure's suite holds, or on fewer seeds of a task than the suite runs, is
+"in progress" (its numbers so far are shown), unless nothing the runs still to come could change
+it (a `Solves` already met on tasks that have all their seeds: more seeds can unsolve a task).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -63,10 +65,10 @@ class Better:
     tasks: tuple[str, ...] | None = None  # only these tasks (default: every task both ran)
     matched_values: bool = False  # x and y differ in their value prior: judged only at one scale
 
-    def check(self, table: pd.DataFrame, tasks: int | None = None, spans: pd.DataFrame | None = None
+    def check(self, table: pd.DataFrame, suite: SuiteShape | None = None, spans: pd.DataFrame | None = None
               ) -> tuple[str, str]:  # fmt: skip
-        """`tasks`: how many tasks the figure's suite runs (None: judge on what is there);
-        `spans`: the figure's value spans (for `matched_values`)."""
+        """`suite`: what the figure's suite runs (None: judge on what is there); `spans`: the
+        figure's value spans (for `matched_values`)."""
         from priorzoo.report.stats import (
             final_scores,
             mean_scores,
@@ -95,7 +97,9 @@ class Better:
                 verdict = "partly"
         if self.matched_values and (mismatch := self.scale_mismatch(table, common, spans)):
             verdict, measured = "inconclusive", f"{measured}; {mismatch}"
-        if tasks is not None and len(common) < (len(self.tasks) if self.tasks is not None else tasks):
+        if suite is not None and (len(common) < (len(self.tasks) if self.tasks is not None else suite.tasks)
+                                  or suite.short_of_seeds(self.x, map(len, x.values()))
+                                  or suite.short_of_seeds(self.y, map(len, y.values()))):
             verdict = "in progress"
         return verdict, measured
 
@@ -124,9 +128,9 @@ class Solves:
     x: str
     tasks: int
 
-    def check(self, table: pd.DataFrame, tasks: int | None = None, spans: pd.DataFrame | None = None
+    def check(self, table: pd.DataFrame, suite: SuiteShape | None = None, spans: pd.DataFrame | None = None
               ) -> tuple[str, str]:  # fmt: skip
-        """`tasks`: how many tasks the figure's suite runs (None: judge on what is there)."""
+        """`suite`: what the figure's suite runs (None: judge on what is there)."""
         from priorzoo.report.stats import frames_to_threshold
 
         runs = table[table.variant == self.x]
@@ -138,8 +142,10 @@ class Solves:
         median = f", median {pd.Series(frames).median() / 1000:g}k frames" if frames else ""
         n = len(solved)
         verdict = "reproduced" if n >= self.tasks else "partly" if n >= math.ceil(self.tasks / 2) else "not reproduced"
-        if n < self.tasks and tasks is not None and len(ft) < tasks:  # the tasks still to run may solve it
-            verdict = "in progress"
+        if suite is not None and (len(ft) < suite.tasks or suite.short_of_seeds(self.x, ft.n_seeds)):
+            held = (ft.n_seeds >= suite.seeds.get(self.x, 0)) & ft.solved_at.notna()
+            if held.sum() < self.tasks:  # the runs still to come may solve more tasks, or unsolve one
+                verdict = "in progress"
         seeds = f"{int(ft.n_seeds.min())}-{int(ft.n_seeds.max())}" if ft.n_seeds.nunique() > 1 else str(ft.n_seeds.iloc[0])
         return verdict, f"{self.x} solves {n} of {len(ft)} task(s){median} ({seeds} seed(s); claim: >= {self.tasks})"
 
@@ -237,13 +243,29 @@ def figure_results(folder: Path) -> tuple[pd.DataFrame | None, pd.DataFrame | No
         return table, None
 
 
-def suite_tasks(figure: str) -> int | None:
-    """How many tasks the shipped suite of that name runs (None: no such suite)."""
+@dataclass(frozen=True)
+class SuiteShape:
+    """What a figure's suite runs once complete: how many tasks, and each variant's seeds per task."""
+
+    tasks: int
+    seeds: dict[str, int]
+
+    def short_of_seeds(self, variant: str, seeds_per_task: Iterable[int]) -> bool:
+        """Whether a task of `variant`'s has fewer seeds than the suite runs (a variant not in the
+        suite: never)."""
+        return any(n < self.seeds.get(variant, 0) for n in seeds_per_task)
+
+
+def suite_shape(figure: str) -> SuiteShape | None:
+    """What the shipped suite of that name runs (None: no such suite), at its largest scale."""
     from priorzoo.bench.suite import available_suites, load_suite
 
     if figure not in available_suites():
         return None
-    return max(len(scale.tasks) for scale in load_suite(figure).scales.values())
+    suite = load_suite(figure)
+    scales = suite.scales.values()
+    seeds = {v.name: max(min(sc.seeds, v.seeds or sc.seeds) for sc in scales) for v in suite.variants}
+    return SuiteShape(max(len(sc.tasks) for sc in scales), seeds)
 
 
 def matching_preset(cfg: TrainConfig) -> str | None:
@@ -303,16 +325,16 @@ def configuration_note(folder: Path, variants: list[str], results: pd.DataFrame 
 def claims_table(reports: Path, claims: tuple[Claim, ...] = CLAIMS) -> pd.DataFrame:
     """One row per claim: claim, figure, measured (one line per check), verdict, differs (the
     claim's setup, then the configuration of each method it compares), reference."""
-    # per figure, read once: its results, their finished runs, its suite's task count, value spans
-    figures: dict[str, tuple[pd.DataFrame | None, pd.DataFrame | None, int | None, pd.DataFrame | None]] = {}
+    # per figure, read once: its results, their finished runs, its suite's shape, value spans
+    figures: dict[str, tuple[pd.DataFrame | None, pd.DataFrame | None, SuiteShape | None, pd.DataFrame | None]] = {}
     rows = []
     for claim in claims:
         folder = Path(reports) / claim.figure
         if claim.figure not in figures:
             spans = value_spans(folder / VALUE_QUALITY) if (folder / VALUE_QUALITY).is_file() else None
-            figures[claim.figure] = *figure_results(folder), suite_tasks(claim.figure), spans
-        results, table, tasks, spans = figures[claim.figure]
-        checks = [c.check(table, tasks, spans) if table is not None else ("not run yet", "no finished run")
+            figures[claim.figure] = *figure_results(folder), suite_shape(claim.figure), spans
+        results, table, suite, spans = figures[claim.figure]
+        checks = [c.check(table, suite, spans) if table is not None else ("not run yet", "no finished run")
                   for c in claim.checks]  # fmt: skip
         verdict = min((v for v, _ in checks), key=VERDICTS.index)
         if verdict == "not run yet" and any(v != "not run yet" for v, _ in checks):
