@@ -143,7 +143,7 @@ class Solves:
         n = len(solved)
         verdict = "reproduced" if n >= self.tasks else "partly" if n >= math.ceil(self.tasks / 2) else "not reproduced"
         if suite is not None and (len(ft) < suite.tasks or suite.short_of_seeds(self.x, ft.n_seeds)):
-            held = (ft.n_seeds >= suite.seeds.get(self.x, 0)) & ft.solved_at.notna()
+            held = (ft.n_seeds >= suite.seeds_of(self.x)) & ft.solved_at.notna()
             if held.sum() < self.tasks:  # the runs still to come may solve more tasks, or unsolve one
                 verdict = "in progress"
         seeds = f"{int(ft.n_seeds.min())}-{int(ft.n_seeds.max())}" if ft.n_seeds.nunique() > 1 else str(ft.n_seeds.iloc[0])
@@ -250,10 +250,13 @@ class SuiteShape:
     tasks: int
     seeds: dict[str, int]
 
+    def seeds_of(self, variant: str) -> int:
+        """The seeds the suite runs of `variant` per task (a variant not in the suite: 0, none owed)."""
+        return self.seeds.get(variant, 0)
+
     def short_of_seeds(self, variant: str, seeds_per_task: Iterable[int]) -> bool:
-        """Whether a task of `variant`'s has fewer seeds than the suite runs (a variant not in the
-        suite: never)."""
-        return any(n < self.seeds.get(variant, 0) for n in seeds_per_task)
+        """Whether a task of `variant`'s has fewer seeds than the suite runs."""
+        return any(n < self.seeds_of(variant) for n in seeds_per_task)
 
 
 def suite_shape(figure: str) -> SuiteShape | None:
