@@ -17,7 +17,7 @@ import numpy as np
 
 from priorzoo.checks import writable_dir, writable_file
 from priorzoo.files import atomic_write
-from priorzoo.rundir import checkpoint_frame
+from priorzoo.rundir import checkpoint_counters
 from priorzoo.trained import load_agent, read_run
 from priorzoo.trainer import Trainer
 
@@ -41,7 +41,7 @@ def evaluate(run_dir: Path, episodes: int = 20, video: Path | None = None, out: 
     finally:
         trainer.close()
     result = {"run": str(run_dir), "task": cfg.task, "method": cfg.method, "obs": cfg.obs,
-              "checkpoint_frame": checkpoint_frame(run_dir), "episodes": episodes,
+              "checkpoint_frame": checkpoint_counters(run_dir).frame, "episodes": episodes,
               "success_rate": float(np.mean(successes)), "return": float(np.mean(returns)),
               "successes": successes, "videos": [str(p) for p in films]}  # fmt: skip
     atomic_write(out, json.dumps(result, indent=2) + "\n")

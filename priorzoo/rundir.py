@@ -33,14 +33,6 @@ def obs_shape(cfg) -> tuple[int, ...]:
     return (3 * cfg.frame_stack, cfg.image_size, cfg.image_size) if cfg.obs == "pixels" else (STATE_DIM,)
 
 
-def checkpoint_frame(run_dir: Path) -> int:
-    """The frame of a run directory's checkpoint: where it resumes (0: none yet)."""
-    path = Path(run_dir) / CHECKPOINT
-    if not path.is_file():
-        return 0
-    return int(torch.load(path, weights_only=True, map_location="cpu", mmap=True)["counters"]["frame"])
-
-
 @dataclass
 class Counters:
     """How far a run is: saved in its checkpoint ("counters"), restored on resume."""
@@ -53,3 +45,17 @@ class Counters:
     eval_rows: list[dict] = field(default_factory=list)
     train_rows: list[dict] = field(default_factory=list)
     logged: dict[str, list[int]] = field(default_factory=dict)  # logger -> [eval rows, train rows] sent to it
+
+    @property
+    def point(self) -> tuple[int, int, int, int]:
+        """Where training stands; runs train side by side only from the same point (a checkpoint at
+        frame 0 after the first evaluation is not where a run without one starts)."""
+        return self.step, self.frame, self.episode, self.evals
+
+
+def checkpoint_counters(run_dir: Path) -> Counters:
+    """How far a run directory's checkpoint is: where it resumes (Counters(): none yet)."""
+    path = Path(run_dir) / CHECKPOINT
+    if not path.is_file():
+        return Counters()
+    return Counters(**torch.load(path, weights_only=True, map_location="cpu", mmap=True)["counters"])

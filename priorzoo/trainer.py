@@ -376,10 +376,10 @@ class Trainer:
             self.agent.set_rng_state(state["torch_rng"], i)
             m.c = Counters(**state["counters"])
             m.ckpt_frame = m.c.frame
-        at = {(m.c.step, m.c.frame, m.c.episode, m.c.evals) for m in self.members}
-        if len(at) > 1:
-            raise UsageError(f"runs trained as a group must resume from the same point; these are at frames "
-                             f"{', '.join(str(m.c.frame) for m in self.members)} (train them alone)")
+        if len({m.c.point for m in self.members}) > 1:
+            at = ", ".join(f"frame {m.c.frame} after {m.c.evals} evaluation(s)" for m in self.members)
+            raise UsageError(f"runs trained as a group must resume from the same point; these are at {at} "
+                             "(train them alone)")
 
 
 class Progress:

@@ -316,6 +316,24 @@ def test_a_spec_is_parsed_once_per_boundary(suites, tmp_path, parses, monkeypatc
     assert parses[spec] == 2
 
 
+def test_runs_group_only_with_runs_that_resume_from_the_same_point(suites, tmp_path):
+    """A run stopped right after its first evaluation has a checkpoint at frame 0 that a run with
+    none is not at (one evaluation done): the bench groups the others and trains it alone, where
+    one group of all three would refuse to start."""
+    from priorzoo.bench.executors import group_runs
+    from priorzoo.trainer import train_group
+
+    runs = [r for r in expand(load_suite(str(suites["tiny"])), "cpu", frames=500, seeds=3) if r.variant == "FAC"]
+    dirs = [r.directory(tmp_path) for r in runs]
+    with pytest.raises(KeyboardInterrupt):
+        train_group([runs[0].config], dirs[:1], progress=False, stop=lambda: True)
+    assert (dirs[0] / "eval.csv").read_text().splitlines()[1].startswith("0,")  # only the frame-0 evaluation
+    assert len((dirs[0] / "eval.csv").read_text().splitlines()) == 2
+    assert [[r.seed for r in g] for g in group_runs(runs, tmp_path, size=3)] == [[1], [2, 3]]
+    with pytest.raises(UsageError, match="frame 0 after 1 evaluation"):
+        train_group([r.config for r in runs], dirs, progress=False)
+
+
 def test_a_dry_run_with_a_hub_source_not_cached_works_offline(tmp_path):
     """`priorzoo bench --prior value=vip@hf:org/not-cached --dry-run` lists the runs: nothing is
     downloaded (or could be: HF_HUB_OFFLINE), the Hugging Face cache is not even created."""

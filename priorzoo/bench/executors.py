@@ -32,7 +32,7 @@ from priorzoo.locks import DirLock
 from priorzoo.machine import usable_cpus
 from priorzoo.priors.registry import checkpoint_spec, local_checkpoint
 from priorzoo.priors.set import checkpoint_weights
-from priorzoo.rundir import REPLAY, checkpoint_frame
+from priorzoo.rundir import REPLAY, checkpoint_counters
 from priorzoo.tracking.loggers import Tracking
 
 EXECUTORS = ("local", "ray", "slurm")
@@ -196,13 +196,13 @@ def run_group(runs: list[RunSpec], root: Path, threads: int, pins: dict[str, str
 
 def group_runs(runs: list[RunSpec], root: Path, size: int) -> list[list[RunSpec]]:
     """Split runs into groups of at most `size` that may train side by side: the same config up to
-    the seed, resuming from the same frame. Order is kept (a group sits where its first run was)."""
+    the seed, resuming from the same point. Order is kept (a group sits where its first run was)."""
     if size == 1:  # no checkpoint needs reading to know that every run trains alone
         return [[run] for run in runs]
     groups: dict[tuple, list[list[RunSpec]]] = {}
     order: list[list[RunSpec]] = []
     for run in runs:
-        key = (dataclasses.replace(run.config, seed=0).dumps(), checkpoint_frame(run.directory(root)))
+        key = (dataclasses.replace(run.config, seed=0).dumps(), checkpoint_counters(run.directory(root)).point)
         open_groups = groups.setdefault(key, [])
         if not open_groups or len(open_groups[-1]) >= size:
             open_groups.append([])
