@@ -50,7 +50,7 @@ def get_task(name: str) -> Task:
         return Task(base, f"{base}-v3", horizon, camera, paper=True)
     names = _metaworld_names()
     if base not in names:
-        raise unknown("task", name, names)
+        raise unknown("task", name, names, listed_by="priorzoo tasks --all")
     return Task(base, f"{base}-v3", DEFAULT_HORIZON, DEFAULT_CAMERA, paper=False)
 
 

@@ -114,6 +114,10 @@ BAD_INPUT = [
     (("figures", "{tmp}/missing.csv"), ("no results file",)),
     (("eval", "{tmp}"), ("not a run directory", "no config.json and no checkpoint.pt")),
     (("bench", "--executor", "sge"), ("unknown executor 'sge'", "local, ray, slurm")),
+    # every accepted name is shown, unless a command lists a long list
+    (("train", "--obs", "state", "--set", "nope=1"), ("unknown --set key 'nope'", "std_steps, stddev_clip, success_bc")),
+    (("bench", "no-such-suite"), ("unknown suite 'no-such-suite'", "fig7, learned, tuning")),
+    (("train", "--task", "drawer-opn"), ("did you mean 'drawer-open'", "... (50 in all: `priorzoo tasks --all`)")),
 ]
 
 # Every command that writes, given a path under a regular file (or the file itself): one line
