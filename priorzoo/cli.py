@@ -56,7 +56,7 @@ SlurmCpusOpt = Annotated[int, typer.Option(help="CPUs per array task (its torch 
 SlurmGpusOpt = Annotated[int, typer.Option(help="GPUs per array task", callback=NON_NEGATIVE)]
 SlurmSbatchOpt = Annotated[Optional[list[str]], typer.Option(metavar="KEY=VALUE",
                                                              help="another sbatch flag, e.g. account=rl (repeatable)")]
-DryRunOpt = Annotated[bool, typer.Option("--dry-run", help="list the runs and exit")]
+DryRunOpt = Annotated[bool, typer.Option("--dry-run", help="list the runs, each as --out holds it (finished, resumes at a frame, new), and exit")]
 DropReplayOpt = Annotated[bool, typer.Option("--drop-replay",
                                              help="delete each run's replay/ once it has finished (~0.5 GB a "
                                                   "100k-frame state run; results and checkpoint stay): it can "

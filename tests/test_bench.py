@@ -83,6 +83,11 @@ def bench_args(suite: Path, out: Path, *extra: str) -> list[str]:
     return ["bench", str(suite), "--out", str(out), "--workers", "2", "--scale", "cpu", *extra]
 
 
+def listed_status(line: str) -> str:
+    """A dry run's status column: after the 2-space indent and the 60 columns of the run's label."""
+    return line[63:81].strip()
+
+
 def read_results(path: Path) -> pd.DataFrame:
     return pd.read_csv(path, dtype={"run_id": str, "sources": str})  # a run_id may be all digits
 
@@ -319,8 +324,9 @@ def test_a_spec_is_parsed_once_per_boundary(suites, tmp_path, parses, monkeypatc
 def test_runs_group_only_with_runs_that_resume_from_the_same_point(suites, tmp_path):
     """A run stopped right after its first evaluation has a checkpoint at frame 0 that a run with
     none is not at (one evaluation done): the bench groups the others and trains it alone, where
-    one group of all three would refuse to start."""
+    one group of all three would refuse to start. A dry run says which runs resume."""
     from priorzoo.bench.executors import group_runs
+    from priorzoo.bench.run import run_bench
     from priorzoo.trainer import train_group
 
     runs = [r for r in expand(load_suite(str(suites["tiny"])), "cpu", frames=500, seeds=3) if r.variant == "FAC"]
@@ -332,6 +338,20 @@ def test_runs_group_only_with_runs_that_resume_from_the_same_point(suites, tmp_p
     assert [[r.seed for r in g] for g in group_runs(runs, tmp_path, size=3)] == [[1], [2, 3]]
     with pytest.raises(UsageError, match="frame 0 after 1 evaluation"):
         train_group([r.config for r in runs], dirs, progress=False)
+    lines: list[str] = []
+    run_bench(str(suites["tiny"]), tmp_path, scale="cpu", frames=500, seeds=3, variants=("FAC",), dry_run=True,
+              log=lines.append)  # fmt: skip
+    assert [listed_status(line) for line in lines[1:4]] == ["resumes at 0", "new", "new"], lines
+    assert lines[-1] == f"in {tmp_path}: 0 finished, 1 to resume, 2 new"
+
+
+def test_a_dry_run_lists_the_finished_runs(suites, reference):
+    from priorzoo.bench.run import run_bench
+
+    lines: list[str] = []
+    run_bench(str(suites["tiny"]), reference, scale="cpu", dry_run=True, log=lines.append)
+    assert [listed_status(line) for line in lines[1:4]] == ["finished"] * 3 and len(lines) == 5, lines
+    assert lines[-1] == f"in {reference}: 3 finished, 0 to resume, 0 new"
 
 
 def test_a_dry_run_with_a_hub_source_not_cached_works_offline(tmp_path):

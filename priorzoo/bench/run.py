@@ -4,12 +4,13 @@ the prior lines and the report. `priorzoo bench` and `priorzoo.run_suite` both c
 from __future__ import annotations
 
 import os
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
 from priorzoo.agent.device import AUTO
 from priorzoo.bench.executors import EXECUTORS, SlurmOptions, bench_device, execute
-from priorzoo.bench.store import prior_lines, reuse_finished, write_bench_report, write_results
+from priorzoo.bench.store import prior_lines, reuse_finished, run_status, write_bench_report, write_results
 from priorzoo.bench.suite import DEFAULT_SUITE, expand, load_suite
 from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError, unknown
@@ -55,9 +56,13 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
     hw = f"{cores} CPU core{'s' if cores > 1 else ''}, no GPU" if not torch.cuda.is_available() else \
         f"GPU {torch.cuda.get_device_name()}{'' if on_gpu else ' (not used: --device cpu)'}"  # fmt: skip
     log(f"suite {s.name} ({s.description}); scale {scale} ({hw}); {len(runs)} runs -> {out}")
-    if dry_run:
-        for r in runs:
-            log(f"  {r.label:<60} {r.config.obs} {r.config.frames} frames  {' '.join(map(str, r.config.priors.values()))}")
+    if dry_run:  # each run as OUT holds it now (before any --reuse copies)
+        status = [run_status(r, r.directory(out)) for r in runs]
+        for r, st in zip(runs, status):
+            log(f"  {r.label:<60} {st:<18} {r.config.obs} {r.config.frames} frames  "
+                f"{' '.join(map(str, r.config.priors.values()))}")  # fmt: skip
+        counts = Counter("resume" if st.startswith("resumes") else st for st in status)
+        log(f"in {out}: {counts['finished']} finished, {counts['resume']} to resume, {counts['new']} new")
         return None
     for root in reuse:  # before OUT is made
         if not Path(root).is_dir():

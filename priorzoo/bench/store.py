@@ -26,7 +26,7 @@ from priorzoo.errors import UsageError
 from priorzoo.files import atomic_write
 from priorzoo.locks import LOCK_FILE
 from priorzoo.priors.set import checkpoint_weights
-from priorzoo.rundir import CHECKPOINT, CONFIG, EVAL_CSV, REPLAY, TRAIN_CSV
+from priorzoo.rundir import CHECKPOINT, CONFIG, EVAL_CSV, REPLAY, TRAIN_CSV, checkpoint_counters
 
 RESULT_COLUMNS = ["suite", "task", "variant", "seed", "frame", "success_rate", "return", "wall_time",
                   "obs", "method", "policy", "value", "success", "run_id", "sources"]  # fmt: skip
@@ -76,6 +76,13 @@ def configured_frames(directory: Path) -> int | None:
 def is_finished(run: RunSpec, directory: Path) -> bool:
     """Its last evaluation is at (or past) the requested frames."""
     return last_eval_frame(directory) >= run.config.frames
+
+
+def run_status(run: RunSpec, directory: Path) -> str:
+    """Where a run stands in its directory, as a dry run lists it: finished, resumes at a frame, or new."""
+    if is_finished(run, directory):
+        return "finished"
+    return f"resumes at {checkpoint_counters(directory).frame}" if (directory / CHECKPOINT).is_file() else "new"
 
 
 def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Callable[[str], None] = print) -> int:
