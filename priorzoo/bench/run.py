@@ -4,7 +4,6 @@ the prior lines and the report. `priorzoo bench` and `priorzoo.run_suite` both c
 from __future__ import annotations
 
 import os
-from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
@@ -61,8 +60,8 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
         for r, st in zip(runs, status):
             log(f"  {r.label:<60} {st:<18} {r.config.obs} {r.config.frames} frames  "
                 f"{' '.join(map(str, r.config.priors.values()))}")  # fmt: skip
-        counts = Counter("resume" if st.startswith("resumes") else st for st in status)
-        log(f"in {out}: {counts['finished']} finished, {counts['resume']} to resume, {counts['new']} new")
+        finished, new = status.count("finished"), status.count("new")
+        log(f"in {out}: {finished} finished, {len(status) - finished - new} to resume, {new} new")
         return None
     for root in reuse:  # before OUT is made
         if not Path(root).is_dir():
