@@ -72,11 +72,20 @@ POSITIVE = bounded(1)  # counts: frames, episodes, epochs, workers, ...
 NON_NEGATIVE = bounded(0)
 
 
-def writable_dir(path: Path, what: str) -> Path:
-    """Create `path` if needed and check it is a directory this process can write to."""
+def creatable_dir(path: Path, what: str) -> Path:
+    """Check, writing nothing, that `writable_dir` could make `path` (what a dry run checks)."""
     path = Path(path)
     if path.exists() and not path.is_dir():  # mkdir's own word for it, "File exists", misleads
         raise UsageError(f"cannot write to {what} '{path}': it is a file, not a directory")
+    existing = next(p for p in (path, *path.parents) if p.exists())
+    if not existing.is_dir():
+        raise UsageError(f"cannot write to {what} '{path}': Not a directory ('{existing}' is a file)")
+    return path
+
+
+def writable_dir(path: Path, what: str) -> Path:
+    """Create `path` if needed and check it is a directory this process can write to."""
+    path = creatable_dir(path, what)
     try:
         path.mkdir(parents=True, exist_ok=True)
         probe = path / ".write-test"

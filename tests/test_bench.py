@@ -985,8 +985,8 @@ def test_sigkilled_bench_resumes_to_the_same_results(suites, reference, tmp_path
 
     res = run_cli(*args, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
-    m = re.search(r"3 runs, (\d) already finished, (\d) to run", res.stdout)
-    assert m and int(m.group(1)) >= 1 and int(m.group(2)) >= 1, res.stdout
+    m = re.search(r"3 runs, (\d) already finished, (\d) to run, (\d) of them resuming", res.stdout)
+    assert m and int(m.group(1)) >= 1 and int(m.group(2)) >= int(m.group(3)) >= 1, res.stdout  # the mid-way one
     runs = expand(load_suite(str(suites["tiny"])), "cpu")
     assert all(is_finished(r, r.directory(out)) for r in runs)
     table = read_results(out / "results.csv")
@@ -1171,7 +1171,7 @@ def test_slurm_job_array_requeues_a_preempted_task_and_resumes_a_killed_one(suit
 
     res = run_cli(*args, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
-    assert "2 runs, 1 already finished, 1 to run (slurm" in res.stdout, res.stdout
+    assert "2 runs, 1 already finished, 1 to run, 1 of them resuming (slurm" in res.stdout, res.stdout
     table = read_results(out / "results.csv")
     assert all(is_finished(r, r.directory(out)) for r in runs)
     assert len(table) == 2 * (frames // EVAL_EVERY + 1) and not table.duplicated(["run_id", "frame"]).any()

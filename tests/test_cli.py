@@ -127,6 +127,10 @@ UNWRITABLE = [
     (("train", "--obs", "state", "--out", "{file}"), ("run directory '{file}'", "it is a file, not a directory")),
     (("bench", "--out", "{file}/x"), ("cannot write to bench directory '{file}/x'",)),
     (("tune", "--out", "{file}/x"), ("cannot write to bench directory '{file}/x'",)),
+    # a dry run writes nothing, but says what the bench would refuse
+    (("bench", "--dry-run", "--out", "{file}"), ("bench directory '{file}'", "it is a file, not a directory")),
+    (("bench", "--dry-run", "--out", "{file}/x"), ("bench directory '{file}/x'", "Not a directory", "is a file")),
+    (("bench", "--dry-run", "--reuse", "{file}"), ("--reuse: '{file}' is not a directory",)),
     (("figures", "reports/demo", "--out", "{file}/x"), ("cannot write to report directory '{file}/x'",)),
     (("claims", "--out", "{file}/x/claims.md"), ("the directory of claims table '{file}/x'", "Not a directory")),
     (("priors", "eval", "policy=expert", "--out", "{file}/x/q.csv"), ("quality CSV '{file}/x'",)),

@@ -21,7 +21,7 @@ import torch
 
 from priorzoo.agent.device import AUTO
 from priorzoo.bench.monitor import POLL_S, BenchMonitor
-from priorzoo.bench.store import is_finished, recorded_weights, write_results, write_run_meta
+from priorzoo.bench.store import has_checkpoint, is_finished, recorded_weights, write_results, write_run_meta
 from priorzoo.bench.suite import RunSpec
 from priorzoo.checkpoint import checkpoints_change
 from priorzoo.checks import writable_dir
@@ -287,8 +287,10 @@ def execute(runs: list[RunSpec], root: Path, workers: int, executor: str = "loca
     else:  # Ray and SLURM give each task its GPU
         devices, where = [], f"cuda (the GPUs {executor} gives)" if chosen.type == "cuda" else "cpu"
     threads = slurm.cpus_per_task if executor == "slurm" else threads_per_worker(workers)
-    log(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {len(todo)} to run "
-        f"({executor}, {workers} worker(s) x {threads} thread(s) on {where}"
+    resuming = sum(has_checkpoint(r.directory(root)) for r in todo)
+    log(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {len(todo)} to run"
+        + (f", {resuming} of them resuming" if resuming else "")
+        + f" ({executor}, {workers} worker(s) x {threads} thread(s) on {where}"
         + (f", {len(groups)} group(s) of up to {group} seeds" if group > 1 else "") + ")")  # fmt: skip
     write_results(root, runs)  # from the start: results.csv is there, and it is this command's
     (root / STOP_FILE).unlink(missing_ok=True)  # an interrupted bench's, before this one's runs start

@@ -11,7 +11,7 @@ from priorzoo.agent.device import AUTO
 from priorzoo.bench.executors import EXECUTORS, SlurmOptions, bench_device, execute
 from priorzoo.bench.store import prior_lines, reuse_finished, run_status, write_bench_report, write_results
 from priorzoo.bench.suite import DEFAULT_SUITE, expand, load_suite
-from priorzoo.checks import writable_dir
+from priorzoo.checks import creatable_dir, writable_dir
 from priorzoo.errors import UsageError, unknown
 from priorzoo.locks import DirLock
 from priorzoo.machine import usable_cpus
@@ -55,7 +55,11 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
     hw = f"{cores} CPU core{'s' if cores > 1 else ''}, no GPU" if not torch.cuda.is_available() else \
         f"GPU {torch.cuda.get_device_name()}{'' if on_gpu else ' (not used: --device cpu)'}"  # fmt: skip
     log(f"suite {s.name} ({s.description}); scale {scale} ({hw}); {len(runs)} runs -> {out}")
+    for root in reuse:  # a dry run checks them too
+        if not Path(root).is_dir():
+            raise UsageError(f"--reuse: '{root}' is not a directory")
     if dry_run:  # each run as OUT holds it now (before any --reuse copies)
+        creatable_dir(out, "bench directory")
         status = [run_status(r, r.directory(out)) for r in runs]
         for r, st in zip(runs, status):
             log(f"  {r.label:<60} {st:<18} {r.config.obs} {r.config.frames} frames  "
@@ -63,9 +67,6 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
         finished, new = status.count("finished"), status.count("new")
         log(f"in {out}: {finished} finished, {len(status) - finished - new} to resume, {new} new")
         return None
-    for root in reuse:  # before OUT is made
-        if not Path(root).is_dir():
-            raise UsageError(f"--reuse: '{root}' is not a directory")
     writable_dir(out, "bench directory")
     with DirLock(out, "bench"):
         reuse_finished(runs, out, list(reuse), log)

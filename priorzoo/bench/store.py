@@ -78,11 +78,16 @@ def is_finished(run: RunSpec, directory: Path) -> bool:
     return last_eval_frame(directory) >= run.config.frames
 
 
+def has_checkpoint(directory: Path) -> bool:
+    """Whether a run directory holds a checkpoint (a run not finished resumes from it)."""
+    return (directory / CHECKPOINT).is_file()
+
+
 def run_status(run: RunSpec, directory: Path) -> str:
     """Where a run stands in its directory, as a dry run lists it: finished, resumes at a frame, or new."""
     if is_finished(run, directory):
         return "finished"
-    return f"resumes at {checkpoint_counters(directory).frame}" if (directory / CHECKPOINT).is_file() else "new"
+    return f"resumes at {checkpoint_counters(directory).frame}" if has_checkpoint(directory) else "new"
 
 
 def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Callable[[str], None] = print) -> int:
@@ -107,13 +112,13 @@ def reuse_finished(runs: list[RunSpec], out: Path, roots: list[Path], log: Calla
     copied = 0
     for run in runs:
         target = run.directory(out)
-        if (target / CHECKPOINT).exists() or is_finished(run, target):
+        if has_checkpoint(target) or is_finished(run, target):
             continue  # it resumes, or is done, where it is
         reached = {s: last_eval_frame(s) for s in found.get((run.task, run.seed, run.run_id), [])
                    if s.resolve() != target.resolve()}  # fmt: skip
         long_enough = [s for s, frame in reached.items() if frame >= run.config.frames]
         # finished at fewer frames (its config's), with the checkpoint it stopped at and its replay
-        stopped = [s for s, frame in reached.items() if s not in long_enough and (s / CHECKPOINT).exists()
+        stopped = [s for s, frame in reached.items() if s not in long_enough and has_checkpoint(s)
                    and (frames := configured_frames(s)) is not None and frame >= frames]  # fmt: skip
         shorter = [s for s in stopped if (s / REPLAY).is_dir()]  # --drop-replay leaves nothing to continue
         if stopped and not shorter and not long_enough:
