@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from priorzoo.errors import unknown
 from priorzoo.files import atomic_write
 
 REWARDS = ("priors", "dense")
@@ -29,6 +30,10 @@ class RewardConfig:
     alpha: float = 100.0  # weight of the success prior
     shaping_gamma: float = 0.99  # gamma in gamma * V(s') - V(s)
     scale: float = 1.0  # every FAC reward times this: alpha's weight against the shaping is kept
+
+    def __post_init__(self):  # a preset or config.json naming another source would train on FAC's silently
+        if self.source not in REWARDS:
+            raise unknown("reward source", self.source, REWARDS)
 
 
 def fac_reward(success_next: np.ndarray, value: np.ndarray, value_next: np.ndarray,

@@ -77,10 +77,15 @@ def parse_hub_source(text: str) -> tuple[str, str | None]:
         raise UsageError(f"bad Hub source '{text}': {e}") from None
 
 
+def at_commit(text: str, sha: str) -> str:
+    """The Hub source `text` at one commit: `hf:ORG/NAME@<sha>`."""
+    return f"{PREFIX}{parse_hub_source(text)[0]}@{sha}"
+
+
 def pinned_source(text: str) -> str:
     """`hf:ORG/NAME@<commit sha>` for a source resolved or pinned in this process (else the text)."""
     sha = RESOLVED_SOURCES.get(text) or _PINS.get(text)
-    return text if sha is None else f"{PREFIX}{parse_hub_source(text)[0]}@{sha}"
+    return text if sha is None else at_commit(text, sha)
 
 
 def is_commit(revision: str | None) -> bool:

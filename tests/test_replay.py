@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from priorzoo.errors import UsageError
 from priorzoo.replay import Replay, RewardConfig, fac_reward, stack_indices, stacked_frames, transition_rewards
 
 T = 6  # agent steps per synthetic episode (T + 1 observations)
@@ -52,6 +53,9 @@ def test_transition_rewards_priors_and_dense():
     # the env's own reward and success never enter the priors' reward
     ep2 = {**ep, "env_reward": ep["env_reward"] * 0 + 999, "success": ep["success"] * 0 + 1}
     np.testing.assert_array_equal(transition_rewards(ep2, cfg), r)
+    with pytest.raises(UsageError) as bad:  # a preset's typo is refused, not trained on as FAC's reward
+        RewardConfig("dnse")
+    assert str(bad.value) == "unknown reward source 'dnse' (did you mean 'dense'?); accepted: dense, priors"
     dense = transition_rewards(ep, RewardConfig("dense"))
     np.testing.assert_array_equal(dense, ep["env_reward"][1:])
     # batched (..., T+1)

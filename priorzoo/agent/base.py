@@ -29,8 +29,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-Batch = dict[str, torch.Tensor]
-BATCH_KEYS = ("obs", "action", "reward", "discount", "next_obs", "prior_action", "succeeded")
+Batch = dict[str, torch.Tensor]  # obs, action, reward, discount, next_obs, prior_action, succeeded (priorzoo.replay)
 
 
 class Agent(Protocol):

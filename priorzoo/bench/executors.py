@@ -63,9 +63,9 @@ def resolve_sources(runs: list[RunSpec]) -> dict[str, str]:
 def prior_sources(run: RunSpec, pins: dict[str, str]) -> dict[str, str]:
     """kind -> where each checkpoint-backed prior is loaded from: a Hub source as its pinned
     commit `hf:ORG/NAME@<sha>`, a local path made absolute."""
-    from priorzoo.sources import is_hub_source, parse_hub_source
+    from priorzoo.sources import at_commit, is_hub_source
 
-    return {kind: f"hf:{parse_hub_source(text)[0]}@{pins[text]}" if is_hub_source(text) else str(Path(text).resolve())
+    return {kind: at_commit(text, pins[text]) if is_hub_source(text) else str(Path(text).resolve())
             for kind, text in checkpoint_sources(run).items()}  # fmt: skip
 
 

@@ -54,7 +54,6 @@ from scipy import stats as sps
 from priorzoo.errors import UsageError
 
 REQUIRED_COLUMNS = ("suite", "task", "variant", "seed", "frame", "success_rate")
-DESCRIPTIVE_COLUMNS = ("return", "wall_time", "obs", "method", "policy", "value", "success", "run_id", "sources")
 RUN_KEY = ["suite", "task", "variant", "seed"]
 CURVE_KEY = ["suite", "task", "variant"]
 THRESHOLDS = (1.0, 0.9)
