@@ -354,6 +354,16 @@ def test_a_dry_run_lists_the_finished_runs(suites, reference):
     assert lines[-1] == f"in {reference}: 3 finished, 0 to resume, 0 new"
 
 
+def test_a_dry_run_lines_up_its_status_column_under_labels_longer_than_60(tmp_path):
+    from priorzoo.bench.run import run_bench
+
+    lines: list[str] = []
+    run_bench("fig5", tmp_path, tasks=("bin-picking", "button-press-topdown"), seeds=1, dry_run=True,
+              variants=("oracle value (learned value's scale)",), log=lines.append)  # fmt: skip
+    assert len(lines[2].split(" new ")[0].strip()) > 60, lines  # button-press-topdown's label
+    assert len({line.index(" new ") for line in lines[1:3]}) == 1, lines
+
+
 def test_a_dry_run_with_a_hub_source_not_cached_works_offline(tmp_path):
     """`priorzoo bench --prior value=vip@hf:org/not-cached --dry-run` lists the runs: nothing is
     downloaded (or could be: HF_HUB_OFFLINE), the Hugging Face cache is not even created."""
