@@ -362,6 +362,10 @@ def test_a_dry_run_lines_up_its_status_column_under_labels_longer_than_60(tmp_pa
               variants=("oracle value (learned value's scale)",), log=lines.append)  # fmt: skip
     assert len(lines[2].split(" new ")[0].strip()) > 60, lines  # button-press-topdown's label
     assert len({line.index(" new ") for line in lines[1:3]}) == 1, lines
+    lines.clear()  # no run at all (a variant limited to other tasks): an empty listing, not a traceback
+    run_bench("fig2", tmp_path, tasks=("drawer-close",), variants=("DrQ-v2 (dense reward) 3x frames",), dry_run=True,
+              log=lines.append)  # fmt: skip
+    assert lines[1:] == [f"in {tmp_path}: 0 finished, 0 to resume, 0 new"], lines
 
 
 def test_a_dry_run_with_a_hub_source_not_cached_works_offline(tmp_path):

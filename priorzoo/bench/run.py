@@ -61,7 +61,7 @@ def run_bench(suite: str | None = None, out: Path | None = None, priors: tuple[s
     if dry_run:  # each run as OUT holds it now (before any --reuse copies)
         creatable_dir(out, "bench directory")
         status = [run_status(r, r.directory(out)) for r in runs]
-        width = max(60, *(len(r.label) for r in runs))  # the status column lines up under a long label
+        width = max([60, *(len(r.label) for r in runs)])  # the status column lines up under a long label
         for r, st in zip(runs, status):
             log(f"  {r.label:<{width}} {st:<18} {r.config.obs} {r.config.frames} frames  "
                 f"{' '.join(map(str, r.config.priors.values()))}")  # fmt: skip
