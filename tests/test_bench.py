@@ -362,10 +362,17 @@ def test_a_dry_run_lines_up_its_status_column_under_labels_longer_than_60(tmp_pa
               variants=("oracle value (learned value's scale)",), log=lines.append)  # fmt: skip
     assert len(lines[2].split(" new ")[0].strip()) > 60, lines  # button-press-topdown's label
     assert len({line.index(" new ") for line in lines[1:3]}) == 1, lines
-    lines.clear()  # no run at all (a variant limited to other tasks): an empty listing, not a traceback
-    run_bench("fig2", tmp_path, tasks=("drawer-close",), variants=("DrQ-v2 (dense reward) 3x frames",), dry_run=True,
-              log=lines.append)  # fmt: skip
-    assert lines[1:] == [f"in {tmp_path}: 0 finished, 0 to resume, 0 new"], lines
+
+
+@pytest.mark.parametrize("dry_run", [True, False])
+def test_a_selection_without_runs_is_refused_naming_the_tasks_its_variants_run_on(tmp_path, dry_run):
+    from priorzoo.bench.run import run_bench
+
+    out = tmp_path / "out"
+    with pytest.raises(UsageError, match=r"no run on drawer-close: 'DrQ-v2 \(dense reward\) 3x frames' runs only on "
+                                         r"bin-picking, door-open, hammer$"):  # fmt: skip
+        run_bench("fig2", out, tasks=("drawer-close",), variants=("DrQ-v2 (dense reward) 3x frames",), dry_run=dry_run)
+    assert not out.exists()  # the bench made nothing (it used to make OUT, then fail on an empty results file)
 
 
 def test_a_dry_run_with_a_hub_source_not_cached_works_offline(tmp_path):

@@ -114,6 +114,8 @@ BAD_INPUT = [
     (("figures", "{tmp}/missing.csv"), ("no results file",)),
     (("eval", "{tmp}"), ("not a run directory", "no config.json and no checkpoint.pt")),
     (("bench", "--executor", "sge"), ("unknown executor 'sge'", "local, ray, slurm")),
+    (("bench", "fig2", "--tasks", "drawer-close", "--variants", "DrQ-v2 (dense reward) 3x frames"),
+     ("no run on drawer-close", "runs only on bin-picking, door-open, hammer")),
     # every accepted name is shown, unless a command lists a long list
     (("train", "--obs", "state", "--set", "nope=1"), ("unknown --set key 'nope'", "std_steps, stddev_clip, success_bc")),
     (("bench", "no-such-suite"), ("unknown suite 'no-such-suite'", "fig7, learned, tuning")),

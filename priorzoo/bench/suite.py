@@ -320,4 +320,7 @@ def expand(suite: Suite, scale: str, overrides: tuple[str, ...] = (), tasks: tup
                                   eval_every_frames=sc.eval_every, checkpoint_every_frames=sc.eval_every,
                                   eval_episodes=sc.eval_episodes, **settings)  # fmt: skip
                 runs.append(RunSpec(suite.name, task, variant.name, seed, cfg))
+    if not runs:  # each chosen variant runs on other tasks: say so before --out is made, not "0 runs"
+        only = "; ".join(f"'{v.name}' runs only on {', '.join(v.tasks or ())}" for v in chosen_variants)
+        raise UsageError(f"suite '{suite.name}': no run on {', '.join(task_names)}: {only}")
     return runs
