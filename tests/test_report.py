@@ -238,9 +238,15 @@ def test_a_suites_figures_draw_their_variants_apart(tmp_path, results, monkeypat
 
     monkeypatch.setattr(report, "save_figure", recording_save)
     figures = {"first two": ["B", "A"], "not run yet": ["absent"]}
-    text = write_report(results, tmp_path, n_boot=200, title="tiny", figures=figures).read_text()
+    # C's prior line is left out of a figure without C; a prior no variant trains with is drawn in each
+    results = results.assign(policy=results.variant.map({"A": "expert", "B": "expert", "C": "discretized-50"}))
+    lines = pd.DataFrame([dict(task=t, name=alone_name(p), success_rate=0.3)
+                          for t in ("t1", "t2") for p in ("expert", "discretized-50", "distilled")])  # fmt: skip
+    text = write_report(results, tmp_path, lines, n_boot=200, title="tiny", figures=figures).read_text()
     names, title = legends["curves-first-two"]
     assert [n for n in names if n in ("A", "B", "C")] == ["A", "B"] and title.startswith("tiny: first two")
+    assert {n for n in names if n.startswith("alone")} == {"alone: expert", "alone: distilled"}, names
+    assert {n for n in legends["curves"][0] if n.startswith("alone")} == set(lines.name)
     assert "C" in legends["curves"][0] and set(legends) == {"curves", "curves-first-two"}
     assert "### first two" in text and "](curves-first-two.png)" in text and "not run yet" not in text
     assert (tmp_path / "curves-first-two.png").is_file() and (tmp_path / "curves-first-two.pdf").is_file()

@@ -38,7 +38,7 @@ from priorzoo.checks import writable_dir
 from priorzoo.errors import UsageError
 from priorzoo.machine import usable_cpus
 from priorzoo.paths import SOURCE_ROOT
-from priorzoo.report.figures import plot_curves, save_figure, validate_prior_lines, variant_colors
+from priorzoo.report.figures import plot_curves, prior_line_owners, save_figure, validate_prior_lines, variant_colors
 from priorzoo.report.stats import (
     CURVE_KEY,
     REQUIRED_COLUMNS,
@@ -374,9 +374,13 @@ def write_report(results: pd.DataFrame, out_dir: Path, prior_lines: pd.DataFrame
     figs.update({f"curves-{_slug(name)}": (df[df["variant"].isin(names)], f"{title or ', '.join(suites)}: {name}")
                  for name, names in drawn.items()})  # fmt: skip
     curve_index = curves.set_index(["suite", "variant"]).index
+    trained_with = set(prior_line_owners(df, variants))  # the prior lines some variant trains with
     for stem, (sub, fig_title) in figs.items():
         keys = curve_index.isin(list(zip(sub["suite"], sub["variant"])))
-        fig = plot_curves(sub, pl, curves=curves[keys], variant_order=variants, colors=colors, seed=seed,
+        # a figure of some variants draws their priors' lines, and those of priors no variant trains with
+        own = set(prior_line_owners(sub, [v for v in variants if v in set(sub["variant"])]))
+        lines = None if pl is None else pl[~pl["name"].isin(trained_with - own)]
+        fig = plot_curves(sub, lines, curves=curves[keys], variant_order=variants, colors=colors, seed=seed,
                           title=fig_title)  # fmt: skip
         save_figure(fig, out_dir / stem)
 
