@@ -378,7 +378,7 @@ def write_report(results: pd.DataFrame, out_dir: Path, prior_lines: pd.DataFrame
     for stem, (sub, fig_title) in figs.items():
         keys = curve_index.isin(list(zip(sub["suite"], sub["variant"])))
         # a figure of some variants draws their priors' lines, and those of priors no variant trains with
-        own = set(prior_line_owners(sub, [v for v in variants if v in set(sub["variant"])]))
+        own = set(prior_line_owners(sub, list(sub["variant"].unique())))  # a set: the variants' order is moot
         lines = None if pl is None else pl[~pl["name"].isin(trained_with - own)]
         fig = plot_curves(sub, lines, curves=curves[keys], variant_order=variants, colors=colors, seed=seed,
                           title=fig_title)  # fmt: skip
